@@ -34,6 +34,7 @@ tracking:
   pixel_border: -10
   depth_eps: 1.0e-6
   filtering_mode: weighted_pointmap
+  filtering_score: median  # median | mean (best_score mode only)
   reassoc_iters: 4
 
 local_opt:

@@ -60,6 +60,8 @@ class TrackingConfig:
     pixel_border: float = -10.0
     depth_eps: float = 1e-6
     filtering_mode: str = "weighted_pointmap"
+    #: ``best_score``'s score of a pointmap: ``median`` or ``mean`` of its confidences.
+    filtering_score: str = "median"
     #: Re-matching rounds for priors whose cross-view prediction depends on the pose guess (rgbd).
     reassoc_iters: int = 4
 

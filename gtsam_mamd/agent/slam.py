@@ -24,6 +24,7 @@ from enum import Enum
 from typing import Optional
 
 import numpy as np
+import torch
 
 from factors import sim3
 from gtsam_mamd.config import Config
@@ -131,7 +132,7 @@ class AgentSLAM:
     def _initialise(self, frame: Frame) -> FrameRecord:
         with self.timer.stage("prior"):
             X, C = self.prior.mono(frame)
-        kf = self._add_keyframe(frame, self._T_w0, CanonicalPointmap.first(X, C))
+        kf = self._add_keyframe(frame, self._T_w0, self._initial_map(X, C))
         self._index_add(kf)
         self.mode = Mode.TRACKING
         return FrameRecord(frame.index, frame.timestamp, kf.id, np.eye(4), "keyframe")
@@ -148,10 +149,14 @@ class AgentSLAM:
         self._velocity = sim3.make(R, t)
         if not res.new_keyframe:
             return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, "tracked")
-        new = self._add_keyframe(frame, res.T_wf, CanonicalPointmap.first(res.X_ff, res.C_ff))
+        new = self._add_keyframe(frame, res.T_wf, self._initial_map(res.X_ff, res.C_ff))
         self.tracker.reset_matches()
         self._connect(new)
         return FrameRecord(frame.index, frame.timestamp, new.id, np.eye(4), "keyframe")
+
+    def _initial_map(self, X: torch.Tensor, C: torch.Tensor) -> CanonicalPointmap:
+        """A keyframe's initial canonical map from its own pointmap X (H, W, 3) and confidences C (H, W)."""
+        return CanonicalPointmap.first(X, C, self.cfg.tracking.filtering_score)
 
     def _pose_guess(self) -> np.ndarray:
         """The tracking guess: constant velocity for priors that refine the guess (``rgbd``, whose
@@ -174,7 +179,7 @@ class AgentSLAM:
             return lost
         candidates = [self.keyframes[h.keyframe_id] for h in hits]
         T_guess = candidates[0].T_wc
-        probe = Keyframe(len(self.keyframes), frame, T_guess, CanonicalPointmap.first(X, C))
+        probe = Keyframe(len(self.keyframes), frame, T_guess, self._initial_map(X, C))
         edges = self._match(candidates, probe, kind="loop", guesses=None)
         fracs = [e.match_frac for e in edges]
         thresh = self.cfg.reloc.min_match_frac

@@ -1,4 +1,9 @@
-"""Confidence-weighted fusion of tracked frames into a keyframe's canonical pointmap (spec §5)."""
+"""Confidence-weighted fusion of tracked frames into a keyframe's canonical pointmap.
+
+The modes and scores are those of MASt3R-SLAM's ``Frame.update_pointmap`` and ``Frame.get_score``
+(``mast3r_slam/frame.py``; ``tracking.filtering_mode`` and ``tracking.filtering_score``), see
+docs/fidelity.md.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,17 @@ from dataclasses import dataclass
 import torch
 
 FILTERING_MODES = ("weighted_pointmap", "weighted_spherical", "best_score", "first", "recent", "indep_conf")
+#: Scores of ``best_score`` mode: a pointmap's median or mean confidence.
+FILTERING_SCORES = ("median", "mean")
+
+
+def map_score(C: torch.Tensor, score: str = "median") -> float:
+    """The ``best_score`` score of confidences C (H, W): ``median`` (torch's lower middle) or ``mean``."""
+    if score == "median":
+        return float(C.median())
+    if score == "mean":
+        return float(C.mean())
+    raise ValueError(f"unknown filtering_score '{score}'; choose one of {', '.join(FILTERING_SCORES)}")
 
 
 def _to_spherical(X: torch.Tensor) -> torch.Tensor:
@@ -30,25 +46,28 @@ class CanonicalPointmap:
         X: (H, W, 3) fused points ``X~`` in the keyframe's camera.
         C_sum: (H, W) summed point confidences.
         N: number of fused observations (``C_mean = C_sum / N``).
-        score: the stored score of ``best_score`` mode (median confidence of the kept map).
+        score: the stored score of ``best_score`` mode (:func:`map_score` of the kept map).
+        updates: observations fused after the initial map (MASt3R-SLAM's ``N_updates - 1``).
     """
 
     X: torch.Tensor
     C_sum: torch.Tensor
     N: int = 1
     score: float = 0.0
+    updates: int = 0
 
     @classmethod
-    def first(cls, X: torch.Tensor, C: torch.Tensor) -> "CanonicalPointmap":
-        """The state after the first observation: ``X~ = X``, ``C_sum = C``, ``N = 1``."""
-        return cls(X=X.clone(), C_sum=C.clone(), N=1, score=float(C.median()))
+    def first(cls, X: torch.Tensor, C: torch.Tensor, score: str = "median") -> "CanonicalPointmap":
+        """The state after the initial map: ``X~ = X``, ``C_sum = C``, ``N = 1``."""
+        return cls(X=X.clone(), C_sum=C.clone(), N=1, score=map_score(C, score))
 
     @property
     def C_mean(self) -> torch.Tensor:
         """(H, W) average confidence ``C_sum / N``, used for thresholds and graph validity."""
         return self.C_sum / self.N
 
-    def update(self, X_new: torch.Tensor, C_new: torch.Tensor, mode: str = "weighted_pointmap") -> None:
+    def update(self, X_new: torch.Tensor, C_new: torch.Tensor, mode: str = "weighted_pointmap",
+               score: str = "median") -> None:
         """Fuse one observation of the keyframe's points.
 
         Args:
@@ -57,11 +76,15 @@ class CanonicalPointmap:
             C_new: (H, W) their confidences.
             mode: one of :data:`FILTERING_MODES`; ``weighted_pointmap`` is
                 ``X~ <- (C_sum X~ + C_new X_new) / (C_sum + C_new)``, ``C_sum += C_new``. The
-                replacing modes keep ``C_mean`` equal to the confidence of the points they keep.
+                replacing modes keep ``C_mean`` equal to the confidence of the points they keep;
+                ``first`` keeps the first *tracked* observation, which replaces the initial map.
+            score: ``best_score``'s score, one of :data:`FILTERING_SCORES`.
         """
         ok = torch.isfinite(X_new).all(-1) & torch.isfinite(C_new)
         C_new = torch.where(ok, C_new, torch.zeros_like(C_new))
         X_new = torch.where(ok[..., None], X_new, self.X)
+        first_update = self.updates == 0
+        self.updates += 1
         if mode == "weighted_pointmap":
             self.X = (self.C_sum[..., None] * self.X + C_new[..., None] * X_new) / (self.C_sum + C_new)[..., None]
             self.C_sum = self.C_sum + C_new
@@ -74,12 +97,12 @@ class CanonicalPointmap:
             self.N += 1
             return
         kept_C = self.C_mean
-        if mode == "recent":
+        if mode == "recent" or (mode == "first" and first_update):
             self.X, kept_C = X_new.clone(), C_new
         elif mode == "best_score":
-            score = float(C_new.median())
-            if score > self.score:
-                self.X, kept_C, self.score = X_new.clone(), C_new, score
+            new_score = map_score(C_new, score)
+            if new_score > self.score:
+                self.X, kept_C, self.score = X_new.clone(), C_new, new_score
         elif mode == "indep_conf":
             better = C_new > kept_C
             self.X = torch.where(better[..., None], X_new, self.X)

@@ -138,7 +138,7 @@ class FrameTracker:
                 break
         with self.timer.stage("fusion"):
             T_t = torch.as_tensor(T_kf, dtype=pred.X_ji.dtype, device=pred.X_ji.device)
-            keyframe.pointmap.update(sim3.act(T_t, pred.X_ji), pred.C_ji, cfg.filtering_mode)
+            keyframe.pointmap.update(sim3.act(T_t, pred.X_ji), pred.C_ji, cfg.filtering_mode, cfg.filtering_score)
         match_frac_k, unique_frac = keyframe_fractions(valid_kf, idx, valid_match, H * W)
         new_kf = is_new_keyframe(match_frac_k, unique_frac, cfg.match_frac_thresh)
         return TrackResult(True, "", keyframe.T_wc @ T_kf, T_kf, match_frac, unique_frac, new_kf,

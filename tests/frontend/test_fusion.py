@@ -1,4 +1,5 @@
-"""Pointmap fusion (spec §5) against hand computations, for every mode of ``fusion.FILTERING_MODES``.
+"""Pointmap fusion (MASt3R-SLAM's ``Frame.update_pointmap``) against hand computations, for every mode of
+``fusion.FILTERING_MODES`` and both ``FILTERING_SCORES``.
 
 The canonical map is two pixels wide; each update's expected state is written out by hand.
 """
@@ -10,7 +11,7 @@ import math
 import pytest
 import torch
 
-from gtsam_mamd.frontend.fusion import FILTERING_MODES, CanonicalPointmap
+from gtsam_mamd.frontend.fusion import FILTERING_MODES, CanonicalPointmap, map_score
 
 X0 = [[[1.0, 0.0, 2.0], [0.0, 1.0, 1.0]]]
 C0 = [[2.0, 4.0]]
@@ -82,11 +83,28 @@ def test_best_score_replaces_the_whole_map_only_when_the_median_confidence_is_hi
     assert pm.N == 3 and pm.score == 5.0
 
 
-def test_first_keeps_the_first_map():
-    pm = fused("first", [(X1, C1), (X1, C1)])
-    torch.testing.assert_close(pm.X, t(X0))
-    torch.testing.assert_close(pm.C_mean, t(C0))
-    assert pm.N == 3
+def test_best_score_with_the_mean_score():
+    pm = CanonicalPointmap.first(t(X0), t(C0), score="mean")
+    assert pm.score == 3.0
+    pm.update(t(X1), t(C1), "best_score", score="mean")  # mean(C1) = 3.5 > 3 (its median 1 would not be)
+    torch.testing.assert_close(pm.X, t(X1))
+    torch.testing.assert_close(pm.C_mean, t(C1))
+    assert pm.score == 3.5
+
+
+def test_map_score_rejects_an_unknown_score():
+    assert map_score(t(C1), "median") == 1.0 and map_score(t(C1), "mean") == 3.5
+    with pytest.raises(ValueError, match="unknown filtering_score 'max'.*median, mean"):
+        CanonicalPointmap.first(t(X0), t(C0), score="max")
+
+
+def test_first_keeps_the_first_tracked_observation():
+    # MASt3R-SLAM's N_updates == 1 case: the first tracked observation replaces the initial map
+    X2 = [[[7.0, 0.0, 7.0], [0.0, 7.0, 7.0]]]
+    pm = fused("first", [(X1, C1), (X2, [[9.0, 9.0]])])
+    torch.testing.assert_close(pm.X, t(X1))
+    torch.testing.assert_close(pm.C_mean, t(C1))
+    assert pm.N == 3 and pm.updates == 2
 
 
 def test_recent_keeps_the_last_map():

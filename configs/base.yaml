@@ -25,6 +25,7 @@ tracking:
   Q_conf: 1.5
   rel_error: 1.0e-3
   delta_norm: 1.0e-3
+  stop_cost: irls  # irls (MASt3R-SLAM's 1/2 sum w r^2) | robust (sum rho(r))
   huber: 1.345
   match_frac_thresh: 0.333
   sigma_ray: 0.003

@@ -51,6 +51,8 @@ class TrackingConfig:
     Q_conf: float = 1.5
     rel_error: float = 1e-3
     delta_norm: float = 1e-3
+    #: Cost of the relative-cost stop: ``irls`` (1/2 sum w r^2, MASt3R-SLAM) or ``robust`` (sum rho(r)).
+    stop_cost: str = "irls"
     huber: float = 1.345
     match_frac_thresh: float = 0.333
     sigma_ray: float = 0.003

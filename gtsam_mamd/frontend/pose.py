@@ -5,7 +5,10 @@ matches of the frame against its keyframe. Each iteration linearises the residua
 current pose, freezes the robust weights (IRLS), solves the 7x7 normal equations by Cholesky and
 retracts on the right, ``T <- T Exp(xi)``, with GTSAM's tangent order; undamped, as MASt3R-SLAM.
 With ``fix_scale`` (metric priors) the log-scale row and column are dropped: a 6x6 SE(3) solve
-that keeps the initial scale.
+that keeps the initial scale. The relative-cost stopping test compares, by default, the IRLS cost
+``1/2 sum w (s e)^2`` of successive linearisations, as MASt3R-SLAM's ``FrameTracker.solve`` and
+``check_convergence`` do (``mast3r_slam/tracker.py``, ``nonlinear_optimizer.py``); ``stop_cost="robust"``
+compares the true robust cost ``sum rho(s e)`` instead (docs/fidelity.md).
 """
 
 from __future__ import annotations
@@ -19,6 +22,9 @@ import torch
 from factors import sim3
 from factors.kernels import normal_equations, pixel_logdepth_residual, ray_dist_residual
 
+#: Costs of the relative-cost stopping test: MASt3R-SLAM's IRLS cost, or the true robust cost.
+STOP_COSTS = ("irls", "robust")
+
 #: ``residual(T) -> (e (N, C), J (N, C, 7), sqrt_info (N, C))`` at the pose ``T`` (4, 4).
 ResidualFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
 
@@ -29,7 +35,7 @@ class PoseSolveResult:
 
     Attributes:
         T: (4, 4) float64 final pose.
-        cost: robust cost at the last linearisation point.
+        cost: cost (``stop_cost``) at the last linearisation point.
         iterations: Gauss-Newton iterations run.
         converged: a convergence test passed before ``max_iters``.
         ok: every normal-equation system was positive definite (False means tracking failed).
@@ -45,12 +51,15 @@ class PoseSolveResult:
 def solve_pose(residual: ResidualFn, T_init: np.ndarray, huber: float, max_iters: int = 50,
                rel_error: float = 1e-3, delta_norm: float = 1e-3, loss: str = "huber",
                dtype: torch.dtype = torch.float32, device: Optional[torch.device] = None,
-               fix_scale: bool = False) -> PoseSolveResult:
+               fix_scale: bool = False, stop_cost: str = "irls") -> PoseSolveResult:
     """Minimise ``sum rho(sqrt_info * e(T))`` over T by IRLS Gauss-Newton.
 
     ``fix_scale``: optimise rotation and translation only (the scale of ``T_init`` is kept).
-    Stops when ``|cost - cost_prev| / cost_prev < rel_error`` or ``|xi| < delta_norm`` (spec §4.2).
+    Stops when ``|cost - cost_prev| / cost_prev < rel_error`` or ``|xi| < delta_norm``, the cost
+    being ``stop_cost`` (one of :data:`STOP_COSTS`) at each linearisation point.
     """
+    if stop_cost not in STOP_COSTS:
+        raise ValueError(f"unknown tracking.stop_cost '{stop_cost}'; choose one of {', '.join(STOP_COSTS)}")
     T = np.asarray(T_init, dtype=np.float64).copy()
     cost_prev: Optional[float] = None
     cost = float("nan")
@@ -59,7 +68,7 @@ def solve_pose(residual: ResidualFn, T_init: np.ndarray, huber: float, max_iters
         e, J, s = residual(torch.as_tensor(T, dtype=dtype, device=device))
         G, c = normal_equations(e, J, s, huber, loss)
         G = G.double().cpu().numpy()
-        cost = float(c)
+        cost = 0.5 * float(G[7, 7]) if stop_cost == "irls" else float(c)
         try:
             L = np.linalg.cholesky(G[:n, :n])
         except np.linalg.LinAlgError:

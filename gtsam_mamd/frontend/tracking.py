@@ -125,7 +125,8 @@ class FrameTracker:
                 sqrt_q = torch.where(valid_opt, torch.sqrt(q), torch.zeros_like(q))
                 residual = self._residual(frame, keyframe, X_ff[idx], sqrt_q)
                 sol = solve_pose(residual, T_start, cfg.huber, cfg.max_iters, cfg.rel_error, cfg.delta_norm,
-                                 dtype=X_ff.dtype, device=X_ff.device, fix_scale=self.fix_scale)
+                                 dtype=X_ff.dtype, device=X_ff.device, fix_scale=self.fix_scale,
+                                 stop_cost=cfg.stop_cost)
             if not sol.ok:
                 return TrackResult(False, "singular tracking system", keyframe.T_wc @ T_kf, T_kf, match_frac,
                                    idx_f2k=idx)

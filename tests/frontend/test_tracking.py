@@ -1,4 +1,4 @@
-"""Tracking recovers a known Sim(3), scale included, in both residual modes (spec §4).
+"""Tracking recovers a known Sim(3), scale included, in both residual modes (MASt3R-SLAM's ``tracker.py``).
 
 The known pose: keyframe k is frame 0 of the synthetic room, the tracked frame f is frame 3
 (about 14 cm and a few degrees away). The keyframe's canonical map is the prior's mono map
@@ -85,8 +85,8 @@ def test_solve_pose_recovers_known_sim3_from_a_simulated_pair(calib):
     assert rot < 1e-3 and trans < 1e-3 and scale < 1e-3, (rot, trans, scale)
 
 
-def _track(calib: bool, noise: SimulatedNoise):
-    cfg = load_config(calib=calib)
+def _track(calib: bool, noise: SimulatedNoise, overrides=()):
+    cfg = load_config(calib=calib, overrides=overrides)
     prior = SimulatedPrior("cpu", seed=0, noise=noise)
     f_k, f_f = frame(KF), frame(F)
     X_kk, C_kk = prior.mono(f_k)
@@ -122,6 +122,25 @@ def test_frame_tracker_with_the_default_noise_model(calib):
     half_pixel = 0.5 / frame(KF).camera.fx
     rot, trans, scale = pose_errors(T_true, res.T_kf, scene_scale)
     assert rot < half_pixel and trans < half_pixel and scale < half_pixel, (rot, trans, scale)
+
+
+@pytest.mark.parametrize("calib", MODES)
+def test_irls_and_robust_stopping_costs_give_the_same_pose(calib):
+    """MASt3R-SLAM stops on the IRLS cost 1/2 sum w r^2 (``stop_cost: irls``, the default); the true
+    Huber cost (``robust``) stops within a thousandth of a pixel's angle of the same pose."""
+    res = {c: _track(calib, SimulatedNoise(), (f"tracking.stop_cost={c}",)) for c in ("irls", "robust")}
+    (a, _, _, scale), (b, _, _, _) = res["irls"], res["robust"]
+    assert a.ok and b.ok
+    rot, trans, sc = pose_errors(a.T_kf, b.T_kf, scale)
+    bar = 1e-3 / frame(KF).camera.fx
+    assert max(rot, trans, sc) < bar, (f"irls vs robust: rot {rot:.2e}, trans {trans:.2e}, scale {sc:.2e}; "
+                                       f"iterations {a.iterations} vs {b.iterations}")
+
+
+def test_unknown_stopping_cost_is_an_error():
+    residual = ray_residual_fn(torch.ones(4, 3), torch.ones(4, 3), torch.ones(4), 0.003, 10.0)
+    with pytest.raises(ValueError, match="unknown tracking.stop_cost 'l1'"):
+        solve_pose(residual, np.eye(4), 1.345, stop_cost="l1")
 
 
 def test_solve_pose_with_fixed_scale_is_an_se3_solve():

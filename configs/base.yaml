@@ -7,7 +7,6 @@ dataset:
   subsample: 1
   max_frames: null
   img_size: 512
-  img_downsample: 1
   center_principle_point: true
 
 matching:
@@ -49,7 +48,8 @@ local_opt:
   sigma_pixel: 1.0
   sigma_depth: 10.0
   huber: 1.345
-  delta_norm: 1.0e-8
+  solver: lm  # lm (GTSAM's Levenberg-Marquardt) | gn (undamped Gauss-Newton, MASt3R-SLAM)
+  delta_norm: 1.0e-8  # stop once a step's norm is below this (both solvers)
   pixel_border: -10
   depth_eps: 1.0e-6
   pixel_stride: 1

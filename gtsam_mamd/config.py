@@ -25,7 +25,6 @@ class DatasetConfig:
     subsample: int = 1
     max_frames: Optional[int] = None
     img_size: int = 512
-    img_downsample: int = 1
     center_principle_point: bool = True
 
 
@@ -82,6 +81,9 @@ class LocalOptConfig:
     sigma_pixel: float = 1.0
     sigma_depth: float = 10.0
     huber: float = 1.345
+    #: ``lm`` (GTSAM's Levenberg-Marquardt) or ``gn`` (undamped Gauss-Newton, MASt3R-SLAM).
+    solver: str = "lm"
+    #: A solve stops once a step's norm (all free poses' tangents stacked) is below this.
     delta_norm: float = 1e-8
     pixel_border: float = -10.0
     depth_eps: float = 1e-6

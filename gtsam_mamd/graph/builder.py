@@ -1,14 +1,19 @@
 """The one keyframe-graph builder and solver, shared by the agent's local graph and the server.
 
 Each stored edge gives two directed sets of dense residuals on the keyframes' *current* fused
-canonical pointmaps (spec §8.1): (i <- j) for every pixel k of j with ``m = idx_i2j[k]``, and
+canonical pointmaps (MASt3R-SLAM's ``global_opt.py``, see docs/fidelity.md): (i <- j) for every pixel k of j with ``m = idx_i2j[k]``, and
 (j <- i) symmetrically. Each set becomes one compressed :class:`factors.RayFactor` (or
 :class:`factors.PixelDepthFactor` when calibrated) in an ordinary ``gtsam.NonlinearFactorGraph``,
 next to ``gtsam.NonlinearEqualitySimilarity3`` constraints that fix the gauge keyframes in all
 seven degrees of freedom. With ``fix_scale`` (metric priors) every other keyframe also gets a
 ``gtsam.PriorFactorSimilarity3`` that holds its log-scale at 0 (sigma :data:`SCALE_SIGMA`) and leaves
-rotation and translation free (sigma :data:`FREE_SIGMA`). The graph is rebuilt for every solve, because the canonical pointmaps
-keep changing as frames are fused; Levenberg-Marquardt then runs from the current poses.
+rotation and translation free (sigma :data:`FREE_SIGMA`), and the solved scales are set to exactly 1.
+The graph is rebuilt for every solve, because the canonical pointmaps keep changing as frames are
+fused; the solver then runs from the current poses: GTSAM's Levenberg-Marquardt (``solver: lm``), or
+undamped Gauss-Newton (``solver: gn``, GTSAM's ``GaussNewtonOptimizer``) as MASt3R-SLAM's CUDA
+backend runs it (``mast3r_slam/backend/src/gn_kernels.cu``). Both stop after ``max_iters`` steps or
+once a step's norm (all free poses' tangent vectors stacked) falls below ``delta_norm``; LM also
+stops when the error decreases by less than :data:`LM_RELATIVE_TOL` of itself.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import torch
 from factors import PixelDepthFactor, RayFactor, sim3
 from factors.dense_factor import DenseMatchFactor
 from gtsam_mamd.config import LocalOptConfig
+from gtsam_mamd.errors import ConfigError
 from gtsam_mamd.frontend.geometry import constrain_to_rays
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.graph.edges import Edge
@@ -34,6 +40,11 @@ SCALE_SIGMA = 1e-5
 #: Rotation (rad) and translation (m) sigma of that prior: so loose that it constrains nothing.
 FREE_SIGMA = 1e4
 
+
+#: ``local_opt.solver`` values: GTSAM's Levenberg-Marquardt, or undamped Gauss-Newton (MASt3R-SLAM).
+SOLVERS = ("lm", "gn")
+#: LM's relative-error stopping tolerance.
+LM_RELATIVE_TOL = 1e-6
 
 _UNIT_SCALE = gtsam.noiseModel.Diagonal.Sigmas(np.array([FREE_SIGMA] * 6 + [SCALE_SIGMA]))
 
@@ -85,6 +96,45 @@ def edge_factors(edge: Edge, kf_i: Keyframe, kf_j: Keyframe, key_i: int, key_j: 
     return [f for f in out if f is not None]
 
 
+def _optimizer(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, solver: str):
+    """The optimiser of ``local_opt.solver``; the loop of :func:`solve_graph` decides when it stops."""
+    if solver == "gn":
+        params = gtsam.GaussNewtonParams()
+        params.setRelativeErrorTol(0.0)
+        params.setAbsoluteErrorTol(0.0)
+        return gtsam.GaussNewtonOptimizer(graph, values, params)
+    if solver == "lm":
+        params = gtsam.LevenbergMarquardtParams()
+        params.setRelativeErrorTol(LM_RELATIVE_TOL)
+        params.setAbsoluteErrorTol(0.0)
+        return gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    raise ConfigError(f"local_opt.solver: unknown solver '{solver}'; choose one of {', '.join(SOLVERS)}")
+
+
+def solve_graph(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, solver: str, max_iters: int,
+                delta_norm: float) -> tuple[gtsam.Values, int]:
+    """Run ``solver`` (one of :data:`SOLVERS`) from ``values``; returns the result and the steps taken.
+
+    Stops after ``max_iters`` steps, when a step's norm ``|dx|`` (GTSAM tangent vectors of all
+    variables stacked) is below ``delta_norm`` (MASt3R-SLAM's rule), or, for LM, when the error
+    decreases by less than :data:`LM_RELATIVE_TOL` of itself.
+    """
+    opt = _optimizer(graph, values, solver)
+    error = graph.error(values)
+    for _ in range(int(max_iters)):
+        before = gtsam.Values(opt.values())  # a copy: the optimiser replaces its state on iterate()
+        opt.iterate()
+        after = gtsam.Values(opt.values())
+        step = float(np.linalg.norm(before.localCoordinates(after).vector()))
+        new_error = graph.error(after)
+        if step < delta_norm:
+            break
+        if solver == "lm" and (error - new_error) < LM_RELATIVE_TOL * error:
+            break
+        error = new_error
+    return gtsam.Values(opt.values()), int(opt.iterations())
+
+
 @dataclass
 class GraphSolution:
     """Result of :func:`optimize_keyframes`.
@@ -92,7 +142,7 @@ class GraphSolution:
     Attributes:
         poses: node id -> (4, 4) optimised camera-to-world pose (fixed nodes included).
         error_before, error_after: total robust cost of the graph.
-        iterations: Levenberg-Marquardt iterations.
+        iterations: solver steps taken.
         edge_costs: (i, j) -> robust cost of that edge's factors after the solve.
         edge_inliers: (i, j) -> fraction of the edge's weighted residual components within the
             robust threshold after the solve.
@@ -117,11 +167,13 @@ def optimize_keyframes(keyframes: Mapping[int, Keyframe], edges: Iterable[Edge],
         keyframes: node id -> keyframe (its ``T_wc`` is the initial value unless ``initial`` gives one).
         edges: the graph's edges; only edges between nodes of ``keyframes`` are used.
         fixed: node ids held fixed in all 7 DOF (the gauge).
-        cfg: sigmas, robust threshold, validity thresholds, ``pixel_stride`` and ``max_iters``.
+        cfg: sigmas, robust threshold, validity thresholds, ``pixel_stride``, ``solver``, ``max_iters``
+            and ``delta_norm``.
         weights: optional per-edge factor weights (for graduated non-convexity); default 1.
         initial: optional node id -> initial pose overriding ``keyframes[id].T_wc``.
         edge_stats: also compute each edge's final cost and inlier fraction.
-        fix_scale: hold every keyframe at unit scale (metric priors: depth in metres).
+        fix_scale: hold every keyframe at unit scale (metric priors: depth in metres); the returned
+            free poses then have scale exactly 1.
 
     Returns:
         a :class:`GraphSolution`; keyframes are not modified.
@@ -154,14 +206,10 @@ def optimize_keyframes(keyframes: Mapping[int, Keyframe], edges: Iterable[Edge],
     iterations = 0
     result = values
     if len(used - fixed) and graph.size() > len(fixed):
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(int(cfg.max_iters))
-        params.setRelativeErrorTol(1e-6)
-        params.setAbsoluteErrorTol(0.0)
-        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-        result = opt.optimize()
-        iterations = opt.iterations()
+        result, iterations = solve_graph(graph, values, cfg.solver, cfg.max_iters, cfg.delta_norm)
     poses = {node: sim3.from_gtsam(result.atSimilarity3(node)) for node in sorted(used)}
+    if fix_scale:
+        poses = {node: (T if node in fixed else sim3.make(*sim3.decompose(T)[:2])) for node, T in poses.items()}
     costs, inliers = {}, {}
     for key, fs in (per_edge.items() if edge_stats else ()):
         costs[key] = sum(f.cost(result) for f in fs)

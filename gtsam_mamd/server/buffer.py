@@ -125,7 +125,7 @@ def _keyframes(data: SubmapData, name: str, prior: PointmapPrior, first_gid: int
         encoding = prior.encoding_from_arrays({k: v[r] for k, v in data.encodings.items()}, data.retrieval[r])
         frame = Frame(index=int(data.frame_index[r]), timestamp=float(data.timestamp[r]), rgb=data.rgb[r],
                       camera=camera, source=f"{name} keyframe {int(data.kf_id[r])}", encoding=encoding)
-        X = torch.as_tensor(data.X[r].astype(np.float32), device=device)
+        X = torch.as_tensor(data.points(r).astype(np.float32), device=device)  # on the rays when calibrated
         N = max(int(data.N[r]), 1)
         C_sum = torch.as_tensor(data.C[r].astype(np.float32), device=device) * N
         out.append(Keyframe(first_gid + r, frame, np.asarray(data.T_wc[r], dtype=np.float64),

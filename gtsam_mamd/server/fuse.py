@@ -156,7 +156,7 @@ def _map_points(buf: GlobalBuffer, poses: dict[int, np.ndarray], agents: Sequenc
         agent = buf.agents[a]
         data = agent.data
         for r, gid in enumerate(agent.gids):
-            X = data.X[r][::stride, ::stride].astype(np.float64)
+            X = data.points(r)[::stride, ::stride]
             C = data.C[r][::stride, ::stride].astype(np.float32)
             keep = (C > cfg.server.map_conf) & np.isfinite(X).all(-1)
             xyz.append(sim3.act(poses[gid], X[keep]))

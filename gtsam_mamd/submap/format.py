@@ -32,6 +32,10 @@ from dataclasses import dataclass, field
 from typing import Optional, Union
 
 import numpy as np
+import torch
+
+from gtsam_mamd.data.camera import Camera
+from gtsam_mamd.frontend.geometry import constrain_to_rays
 
 FORMAT_NAME = "gtsam-mamd-submap"
 FORMAT_VERSION = 1
@@ -78,6 +82,23 @@ class SubmapData:
     @property
     def num_keyframes(self) -> int:
         return int(len(self.kf_id))
+
+    @property
+    def calibrated(self) -> bool:
+        """The run was calibrated (``use_calib`` in the manifest's config)."""
+        return bool((self.manifest.get("config") or {}).get("use_calib", False))
+
+    def points(self, r: int) -> np.ndarray:
+        """Keyframe row ``r``'s canonical points (H, W, 3) float64 in its camera.
+
+        Calibrated runs give the points on their pixels' rays (z kept; the points the keyframe graph
+        optimised), as MASt3R-SLAM's ``save_reconstruction`` exports them (``mast3r_slam/evaluate.py``).
+        """
+        X = self.X[r].astype(np.float64)
+        if not self.calibrated:
+            return X
+        K = Camera.from_dict(self.manifest["camera"]).K
+        return constrain_to_rays(torch.from_numpy(X), torch.as_tensor(K, dtype=torch.float64)).numpy()
 
     def keyframe_arrays(self) -> dict[str, np.ndarray]:
         return {"kf_id": self.kf_id, "frame_index": self.frame_index, "timestamp": self.timestamp,

@@ -18,11 +18,13 @@ from gtsam_mamd.submap.store import Store, npz_bytes
 
 
 def map_points(data: SubmapData, threshold: float = PLY_CONF_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
-    """World points (M, 3) and colours (M, 3) of all keyframes where ``C > threshold``."""
+    """World points (M, 3) and colours (M, 3) of all keyframes where ``C > threshold``
+    (:meth:`SubmapData.points`: on the keyframes' rays in calibrated mode)."""
     xyz, rgb = [], []
-    for T, X, C, img in zip(data.T_wc, data.X, data.C, data.rgb):
-        keep = (C.astype(np.float32) > threshold) & np.isfinite(X.astype(np.float32)).all(-1)
-        xyz.append(sim3.act(T, X[keep].astype(np.float64)))
+    for r, (T, C, img) in enumerate(zip(data.T_wc, data.C, data.rgb)):
+        X = data.points(r)
+        keep = (C.astype(np.float32) > threshold) & np.isfinite(X).all(-1)
+        xyz.append(sim3.act(T, X[keep]))
         rgb.append(img[keep])
     if not xyz:
         return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)

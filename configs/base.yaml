@@ -1,4 +1,5 @@
-# MASt3R-SLAM defaults (spec §14), uncalibrated mode. Mirrors gtsam_mamd.config.Config.
+# MASt3R-SLAM's defaults (its config/base.yaml; deviations in docs/fidelity.md), uncalibrated mode.
+# Mirrors gtsam_mamd.config.Config.
 use_calib: false
 # SE(3) tracking and unit-scale keyframes; null: when the prior is metric (rgbd)
 fix_scale: null
@@ -8,6 +9,7 @@ dataset:
   max_frames: null
   img_size: 512
   center_principle_point: true
+  square_ok: null  # square images: true keeps them square, false crops to 4:3; null: the sequence's (Aria square)
 
 matching:
   max_iter: 10

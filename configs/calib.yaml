@@ -1,4 +1,4 @@
-# Calibrated mode (spec §1.3): undistorted images, pixel + log-depth residuals, subsample 2.
+# Calibrated mode (MASt3R-SLAM's config/calib.yaml): undistorted images, pixel + log-depth residuals, subsample 2.
 inherit: base.yaml
 use_calib: true
 dataset:

@@ -11,7 +11,8 @@
 #   options     loader options: camera ({width, height, fx, fy, cx, cy, dist} or a calibration
 #               YAML), preset (replica | aria: the default camera when there is no camera.json),
 #               depth_scale (stored units per metre), rate (Hz, for index/rate timestamps),
-#               gt (a TUM ground-truth file, relative to the sequence folder)
+#               gt (a TUM ground-truth file, relative to the sequence folder), square (square frames
+#               go to the network square instead of 4:3; default: true for the aria preset/camera)
 #   dataset     the dataset's name in messages (default: the first component of path)
 #
 # Replica/Aria/synthetic timestamps are index / 30 Hz unless camera.json or options give a rate.

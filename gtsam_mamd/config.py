@@ -26,6 +26,9 @@ class DatasetConfig:
     max_frames: Optional[int] = None
     img_size: int = 512
     center_principle_point: bool = True
+    #: Square images to the network square (True) or cropped to 4:3 as MASt3R-SLAM's code (False);
+    #: None: the sequence's default (square for Aria, as the paper runs it).
+    square_ok: Optional[bool] = None
 
 
 @dataclass

@@ -29,6 +29,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-recon", action="store_true", help="skip the reconstruction metrics")
     p.add_argument("--no-icp", action="store_true", help="align the map by the trajectory's Sim(3) only")
     p.add_argument("--no-plots", action="store_true", help="do not write trajectories.png and map.png")
+    p.add_argument("--recon-beyond", choices=("clip", "exclude"), default="clip",
+                   help="reconstruction distances beyond 0.5 m: clipped to it (the paper) or left out "
+                        "(default: %(default)s)")
+    p.add_argument("--icp-direction", choices=("gt_to_est", "est_to_gt"), default="gt_to_est",
+                   help="ICP registers the GT onto the estimate (the paper) or the estimate onto the GT "
+                        "(default: %(default)s)")
+    p.add_argument("--recon-voxel", type=float, default=None, metavar="M",
+                   help="voxel-downsample both clouds to M metres first (default: none, as the paper)")
     p.add_argument("--baselines", default=None, metavar="FILE",
                    help="published baseline rows (default: configs/baselines.yaml)")
     p.add_argument("--no-baselines", action="store_true", help="print no published rows")
@@ -56,11 +64,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from gtsam_mamd.eval.recon import ReconProtocol
     from gtsam_mamd.eval.run_eval import evaluate_run
 
+    protocol = ReconProtocol(args.recon_beyond, args.icp_direction, args.recon_voxel)
     res = evaluate_run(args.run, out=args.out, gt=args.gt, data_root=args.data_root, sequence=args.sequence,
                        recon=not args.no_recon, icp=not args.no_icp, plots=not args.no_plots,
-                       baselines_file=_baselines_file(args))
+                       baselines_file=_baselines_file(args), protocol=protocol)
     print(res.table)
     print("eval: wrote " + ", ".join(res.files.values()))
     return 0

@@ -1,4 +1,5 @@
-"""Frames to the network resolution, exactly as MASt3R / MASt3R-SLAM prepare them (spec §1.2-§1.3).
+"""Frames to the network resolution, exactly as MASt3R / MASt3R-SLAM prepare them (``mast3r_slam/mast3r_utils.py``
+``resize_img`` and ``dataloader.py``'s ``Intrinsics``; docs/fidelity.md).
 
 1. Optionally undistort (calibrated mode, or EuRoC always): ``K_opt`` from
    ``cv2.getOptimalNewCameraMatrix(K, dist, (W, H), alpha=0, centerPrincipalPoint=...)`` and a
@@ -8,7 +9,8 @@
 3. Resize so that the long side is ``img_size`` (PIL LANCZOS when shrinking, BICUBIC otherwise;
    the short side is ``round(short * img_size / long)``, Python rounding).
 4. Centre-crop each side to a multiple of 16 around ``(W // 2, H // 2)``; a square image is
-   cropped to 4:3 (512x512 gives 512x384).
+   cropped to 4:3 (512x512 gives 512x384), as MASt3R-SLAM's ``resize_img`` does, unless square
+   input is allowed (``square_ok``: the network takes 512x512; the Aria default, as the paper runs it).
 5. Normalise to [-1, 1] (:func:`to_network_tensor`).
 
 Intrinsics follow MASt3R-SLAM with no half-pixel correction: ``fx' = fx / scale_w`` and
@@ -92,11 +94,11 @@ class PreprocessTransform:
         return camera.with_size(w, h, camera.fx / sw, camera.fy / sh, camera.cx / sw - hw, camera.cy / sh - hh)
 
 
-def plan_transform(width: int, height: int, img_size: int = 512) -> PreprocessTransform:
+def plan_transform(width: int, height: int, img_size: int = 512, square_ok: bool = False) -> PreprocessTransform:
     """The resize and crop MASt3R applies to a ``width`` x ``height`` image (no pixels needed).
 
     Examples (img_size 512): 640x480 -> 512x384; 752x480 -> 512x327 -> 512x320;
-    1200x680 -> 512x290 -> 512x288; 512x512 -> 512x384.
+    1200x680 -> 512x290 -> 512x288; 512x512 -> 512x384, or 512x512 with ``square_ok``.
     """
     if not isinstance(img_size, int) or img_size < 16:
         raise ConfigError(f"dataset.img_size must be an integer >= 16, got {img_size!r}")
@@ -104,7 +106,7 @@ def plan_transform(width: int, height: int, img_size: int = 512) -> PreprocessTr
     W, H = (int(round(x * img_size / S)) for x in (width, height))
     cx, cy = W // 2, H // 2
     halfw, halfh = ((2 * cx) // 16) * 8, ((2 * cy) // 16) * 8
-    if W == H:
+    if W == H and not square_ok:
         halfh = 3 * halfw // 4
     return PreprocessTransform((int(width), int(height)), (W, H), (cx - halfw, cy - halfh, cx + halfw, cy + halfh))
 
@@ -117,10 +119,11 @@ def to_uint8(img: np.ndarray) -> np.ndarray:
     return np.clip(np.asarray(img, dtype=np.float32) * np.float32(255.0), 0.0, 255.0).astype(np.uint8)
 
 
-def resize_image(rgb: np.ndarray, img_size: int = 512) -> tuple[np.ndarray, PreprocessTransform]:
+def resize_image(rgb: np.ndarray, img_size: int = 512,
+                 square_ok: bool = False) -> tuple[np.ndarray, PreprocessTransform]:
     """MASt3R's resize and centre crop of an (H, W, 3) image; returns the uint8 crop and the transform."""
     img = to_uint8(rgb)
-    tf = plan_transform(img.shape[1], img.shape[0], img_size)
+    tf = plan_transform(img.shape[1], img.shape[0], img_size, square_ok)
     pil = Image.fromarray(img)
     resample = Image.Resampling.LANCZOS if max(pil.size) > img_size else Image.Resampling.BICUBIC
     pil = pil.resize(tf.resized_size, resample).crop(tf.crop_box)
@@ -149,8 +152,8 @@ def undistortion(camera: Camera, center_principle_point: bool = True) -> tuple[C
     return camera.undistorted(K_opt), mapx, mapy
 
 
-def preprocess(frame: Frame, cfg: Optional[DatasetConfig] = None,
-               undistort: bool = False) -> tuple[Frame, PreprocessTransform]:
+def preprocess(frame: Frame, cfg: Optional[DatasetConfig] = None, undistort: bool = False,
+               square_ok: bool = False) -> tuple[Frame, PreprocessTransform]:
     """A frame at the network resolution.
 
     Args:
@@ -158,6 +161,7 @@ def preprocess(frame: Frame, cfg: Optional[DatasetConfig] = None,
         cfg: ``img_size`` and ``center_principle_point`` (defaults: 512, True).
         undistort: undistort first; MASt3R-SLAM does so in calibrated mode (``use_calib``) and,
             always, for a sequence marked ``always_undistort`` (EuRoC).
+        square_ok: keep a square image square instead of cropping it to 4:3.
 
     Returns:
         the network frame (``rgb`` the cropped uint8 image, ``depth`` resampled, ``camera`` =
@@ -172,7 +176,7 @@ def preprocess(frame: Frame, cfg: Optional[DatasetConfig] = None,
         if depth is not None:
             depth = cv2.remap(depth.astype(np.float32), mapx, mapy, cv2.INTER_NEAREST,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-    out_rgb, tf = resize_image(rgb, cfg.img_size)
+    out_rgb, tf = resize_image(rgb, cfg.img_size, square_ok)
     out_depth = None if depth is None else resample_depth(depth, tf)
     return replace(frame, rgb=out_rgb, depth=out_depth, camera=tf.camera(camera), encoding=None), tf
 
@@ -181,7 +185,8 @@ def network_frames(sequence: Sequence, cfg: Config) -> Iterator[tuple[Frame, Pre
     """A sequence's frames preprocessed as MASt3R-SLAM does under run configuration ``cfg``.
 
     Undistorts in calibrated mode (``cfg.use_calib``) and always for ``always_undistort``
-    sequences (EuRoC).
+    sequences (EuRoC). Square images stay square when ``cfg.dataset.square_ok`` says so, or, when
+    that is None, for sequences whose loader marks them ``square`` (Aria).
 
     Raises:
         DataError: at once, in calibrated mode, for a sequence without a real calibration.
@@ -190,10 +195,11 @@ def network_frames(sequence: Sequence, cfg: Config) -> Iterator[tuple[Frame, Pre
         raise DataError(f"calibrated mode (use_calib) needs intrinsics, but sequence '{sequence.name}' "
                         f"({sequence.path}) has none; give options.camera or run uncalibrated")
     undistort = cfg.use_calib or sequence.always_undistort
+    square_ok = sequence.square if cfg.dataset.square_ok is None else cfg.dataset.square_ok
 
     def frames() -> Iterator[tuple[Frame, PreprocessTransform]]:
         for frame in sequence:
-            yield preprocess(frame, cfg.dataset, undistort)
+            yield preprocess(frame, cfg.dataset, undistort, square_ok)
 
     return frames()
 

@@ -57,7 +57,10 @@ class FrameSource(ABC):
         root: the folder or video file it was read from.
         camera: intrinsics at the original resolution (raw, possibly distorted).
         calibrated: whether ``camera`` is a real calibration (False: a nominal guess).
-        always_undistort: images must be undistorted even in uncalibrated mode (EuRoC, spec §1.3).
+        always_undistort: images must be undistorted even in uncalibrated mode (EuRoC, as
+            MASt3R-SLAM's ``EurocDataset``).
+        square: square images go to the network square, not cropped to 4:3 (Aria, as the
+            paper runs it); ``dataset.square_ok`` overrides it.
     """
 
     format: str
@@ -65,6 +68,7 @@ class FrameSource(ABC):
     camera: Camera
     calibrated: bool = True
     always_undistort: bool = False
+    square: bool = False
 
     @abstractmethod
     def __len__(self) -> int: ...
@@ -91,7 +95,7 @@ class FileSource(FrameSource):
 
     def __init__(self, fmt: str, root: Path, camera: Camera, records: list[FrameRecord],
                  depth_scale: Optional[float] = None, grey: bool = False, calibrated: bool = True,
-                 always_undistort: bool = False):
+                 always_undistort: bool = False, square: bool = False):
         if not records:
             raise DataError(f"no images found in {root}")
         if any(r.depth is not None for r in records) and depth_scale is None:
@@ -102,6 +106,7 @@ class FileSource(FrameSource):
         self.grey = grey
         self.calibrated = calibrated
         self.always_undistort = always_undistort
+        self.square = square
 
     def __len__(self) -> int:
         return len(self.records)
@@ -276,6 +281,11 @@ class Sequence:
     def always_undistort(self) -> bool:
         """Whether images must be undistorted even in uncalibrated mode (EuRoC)."""
         return self.source.always_undistort
+
+    @property
+    def square(self) -> bool:
+        """Whether square images go to the network square by default (Aria)."""
+        return self.source.square
 
     @property
     def has_depth(self) -> bool:

@@ -1,22 +1,28 @@
 """Dense reconstruction metrics: accuracy, completion, Chamfer, precision/recall/F-score.
 
-Protocol (MASt3R-SLAM §10.3 of our spec, with the NICE-SLAM ratios added):
+Protocol (MASt3R-SLAM's paper, Sec. 5 and its issues #84/#124; NICE-SLAM's ratios added). The
+choices where a convention could differ are :class:`ReconProtocol` fields; their defaults are the
+paper's, and ``ReconProtocol.ours()`` is this project's earlier protocol (docs/fidelity.md):
 
 1. **Reference cloud**: the ground-truth depth of the keyframes back-projected with the
-   ground-truth camera-to-world poses, voxel-downsampled (:func:`backproject_depths`). Only
-   what the keyframes saw is in it, so no further culling is needed.
+   ground-truth camera-to-world poses (:func:`backproject_depths`). Only what the keyframes saw is
+   in it, so no further culling is needed.
 2. **Alignment**: the estimate is mapped by the Sim(3) of the trajectory alignment
-   (``AteResult.T_align``), voxel-downsampled in metres, then optionally refined by Open3D
-   point-to-point ICP, coarse to fine (:func:`icp_refine`); the ICP fitness is reported.
-3. **Distances**: nearest neighbours both ways with a k-d tree. Distances are
-   metres, and only those within ``threshold`` (0.5 m) count toward accuracy and completion:
-   a point whose nearest neighbour is farther is **left out** of that RMSE (and the fraction
-   left out is reported as ``est_excluded`` / ``gt_excluded``), it is not clipped to 0.5 m.
+   (``AteResult.T_align``), then optionally refined by Open3D point-to-point ICP, coarse to fine
+   (:func:`icp_refine`); the ICP fitness is reported. ``icp="gt_to_est"`` (the paper) registers the
+   reference onto the estimate and applies the inverse; ``"est_to_gt"`` registers the estimate onto
+   the reference.
+3. **Voxelisation**: none in the paper (``voxel=None``); with ``voxel`` (metres) both clouds are
+   voxel-downsampled first.
+4. **Distances**: nearest neighbours both ways with a k-d tree, in metres, with a 0.5 m
+   ``threshold``: ``beyond="clip"`` (the paper) clips farther distances to the threshold;
+   ``"exclude"`` leaves them out of accuracy and completion. Either way the fraction beyond is
+   reported as ``est_excluded`` / ``gt_excluded``.
 
 Metrics (metres unless stated):
 
-- ``accuracy``: RMSE of the est->GT distances that are <= ``threshold``;
-- ``completion``: RMSE of the GT->est distances that are <= ``threshold``;
+- ``accuracy``: RMSE of the est->GT distances (clipped, or those <= ``threshold``);
+- ``completion``: RMSE of the GT->est distances (the same);
 - ``chamfer``: ``(accuracy + completion) / 2``;
 - ``accuracy_mean`` / ``completion_mean``: the means of the same distances (NICE-SLAM style);
 - ``precision``: fraction of **all** estimated points within ``f_threshold`` (5 cm) of GT;
@@ -24,7 +30,7 @@ Metrics (metres unless stated):
 - ``fscore``: ``2 P R / (P + R)`` (0 when both are 0);
 - ``completion_ratio``: ``100 * recall``, the % of GT within 5 cm (NICE-SLAM's name).
 
-An RMSE with no distance under the threshold is NaN (``None`` in JSON).
+An RMSE with no distance under the threshold (``exclude``) is NaN (``None`` in JSON).
 """
 
 from __future__ import annotations
@@ -36,16 +42,47 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
-from factors.sim3 import act
+from factors.sim3 import act, inverse
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.errors import DataError
 
-#: Distances beyond this (metres) are left out of accuracy and completion.
+#: Distances beyond this (metres) are clipped to it (or left out) in accuracy and completion.
 DIST_THRESHOLD = 0.5
+#: ``ReconProtocol.beyond`` and ``ReconProtocol.icp`` values.
+BEYOND = ("clip", "exclude")
+ICP_DIRECTIONS = ("gt_to_est", "est_to_gt")
 #: Precision / recall / completion-ratio radius, metres.
 F_THRESHOLD = 0.05
 #: Default ICP schedule, coarse to fine: (max correspondence distance in metres, source points).
 ICP_LEVELS: tuple[tuple[float, int], ...] = ((0.20, 10_000), (0.10, 30_000), (0.05, 100_000))
+
+
+@dataclass(frozen=True)
+class ReconProtocol:
+    """The conventions of the comparison; the defaults are MASt3R-SLAM's paper's.
+
+    Attributes:
+        beyond: distances over the threshold are ``clip``-ped to it (paper) or ``exclude``-d.
+        icp: ICP direction, ``gt_to_est`` (paper: the reference onto the estimate) or ``est_to_gt``.
+        voxel: voxel size (metres) of both clouds before the comparison; None (paper): every point.
+    """
+
+    beyond: str = "clip"
+    icp: str = "gt_to_est"
+    voxel: Optional[float] = None
+
+    def __post_init__(self):
+        if self.beyond not in BEYOND:
+            raise DataError(f"reconstruction: beyond='{self.beyond}'; choose one of {', '.join(BEYOND)}")
+        if self.icp not in ICP_DIRECTIONS:
+            raise DataError(f"reconstruction: icp='{self.icp}'; choose one of {', '.join(ICP_DIRECTIONS)}")
+        if self.voxel is not None and not self.voxel > 0:
+            raise DataError(f"reconstruction: voxel must be positive (metres) or None, got {self.voxel}")
+
+    @classmethod
+    def ours(cls) -> "ReconProtocol":
+        """This project's earlier protocol: distances beyond excluded, estimate onto GT, 1 cm voxels."""
+        return cls("exclude", "est_to_gt", 0.01)
 
 
 def as_points(points: np.ndarray, what: str) -> np.ndarray:
@@ -215,16 +252,22 @@ def _mean(d: np.ndarray) -> float:
 
 
 def reconstruction_metrics(est: np.ndarray, gt: np.ndarray, threshold: float = DIST_THRESHOLD,
-                           f_threshold: float = F_THRESHOLD,
-                           T_est_to_gt: Optional[np.ndarray] = None) -> ReconMetrics:
-    """Metrics of (N, 3) ``est`` against (M, 3) ``gt``, both already in the GT frame (metres)."""
+                           f_threshold: float = F_THRESHOLD, T_est_to_gt: Optional[np.ndarray] = None,
+                           beyond: str = "clip") -> ReconMetrics:
+    """Metrics of (N, 3) ``est`` against (M, 3) ``gt``, both already in the GT frame (metres);
+    ``beyond``: ``clip`` or ``exclude`` the distances over ``threshold`` (see the module docstring)."""
     est = as_points(est, "estimated cloud")
     gt = as_points(gt, "reference cloud")
     if not 0 < f_threshold <= threshold:
         raise DataError(f"need 0 < f_threshold ({f_threshold}) <= threshold ({threshold})")
+    if beyond not in BEYOND:
+        raise DataError(f"reconstruction: beyond='{beyond}'; choose one of {', '.join(BEYOND)}")
     d_est = nearest_distances(est, gt, threshold)
     d_gt = nearest_distances(gt, est, threshold)
-    acc_d, comp_d = d_est[d_est <= threshold], d_gt[d_gt <= threshold]
+    if beyond == "clip":
+        acc_d, comp_d = np.minimum(d_est, threshold), np.minimum(d_gt, threshold)
+    else:
+        acc_d, comp_d = d_est[d_est <= threshold], d_gt[d_gt <= threshold]
     acc, comp = _rms(acc_d), _rms(comp_d)
     precision = float(np.mean(d_est <= f_threshold))
     recall = float(np.mean(d_gt <= f_threshold))
@@ -232,16 +275,16 @@ def reconstruction_metrics(est: np.ndarray, gt: np.ndarray, threshold: float = D
     return ReconMetrics(
         accuracy=acc, completion=comp, chamfer=(acc + comp) / 2, accuracy_mean=_mean(acc_d),
         completion_mean=_mean(comp_d), precision=precision, recall=recall, fscore=fscore,
-        completion_ratio=100.0 * recall, est_excluded=1.0 - len(acc_d) / len(est),
-        gt_excluded=1.0 - len(comp_d) / len(gt), n_est=len(est), n_gt=len(gt),
+        completion_ratio=100.0 * recall, est_excluded=float(np.mean(d_est > threshold)),
+        gt_excluded=float(np.mean(d_gt > threshold)), n_est=len(est), n_gt=len(gt),
         threshold=float(threshold), f_threshold=float(f_threshold),
         T_est_to_gt=np.eye(4) if T_est_to_gt is None else np.asarray(T_est_to_gt, dtype=np.float64))
 
 
 def evaluate_reconstruction(est: np.ndarray, gt: np.ndarray, T_align: Optional[np.ndarray] = None,
                             icp: bool = True, icp_levels: Sequence[tuple[float, int]] = ICP_LEVELS,
-                            voxel: Optional[float] = 0.01, threshold: float = DIST_THRESHOLD,
-                            f_threshold: float = F_THRESHOLD) -> ReconMetrics:
+                            threshold: float = DIST_THRESHOLD, f_threshold: float = F_THRESHOLD,
+                            protocol: ReconProtocol = ReconProtocol()) -> ReconMetrics:
     """Align an estimated cloud to the reference and measure it.
 
     Args:
@@ -249,11 +292,11 @@ def evaluate_reconstruction(est: np.ndarray, gt: np.ndarray, T_align: Optional[n
         gt: (M, 3) reference points in metres (e.g. from :func:`backproject_depths`), used as given.
         T_align: (4, 4) Sim(3) from the estimate's frame to the GT frame, e.g. the trajectory's
             ``AteResult.T_align``; identity when None.
-        icp: refine with :func:`icp_refine` after ``T_align``.
+        icp: refine with :func:`icp_refine` after ``T_align``, in ``protocol.icp``'s direction.
         icp_levels: the ICP schedule.
-        voxel: voxel size (metres) for downsampling the estimate once it is in the GT frame;
-            None keeps every point.
         threshold, f_threshold: see the module docstring.
+        protocol: the conventions (:class:`ReconProtocol`); its ``voxel`` downsamples the estimate
+            once it is in the GT frame, and ``gt`` (the caller voxelises the reference alike).
 
     Returns:
         The metrics, with ``T_est_to_gt`` the total transform and the ICP fitness when run.
@@ -262,13 +305,18 @@ def evaluate_reconstruction(est: np.ndarray, gt: np.ndarray, T_align: Optional[n
     gt = as_points(gt, "reference cloud")
     T = np.eye(4) if T_align is None else np.asarray(T_align, dtype=np.float64)
     est = act(T, est)
-    if voxel:
-        est = voxel_downsample(est, voxel)
+    if protocol.voxel:
+        est = voxel_downsample(est, protocol.voxel)
     fitness = rmse = None
     if icp:
-        res = icp_refine(est, gt, levels=icp_levels)
-        est = act(res.T, est)
-        T = res.T @ T
+        if protocol.icp == "gt_to_est":
+            res = icp_refine(gt, est, levels=icp_levels)
+            T_refine = inverse(res.T)
+        else:
+            res = icp_refine(est, gt, levels=icp_levels)
+            T_refine = res.T
+        est = act(T_refine, est)
+        T = T_refine @ T
         fitness, rmse = res.fitness, res.inlier_rmse
-    m = reconstruction_metrics(est, gt, threshold, f_threshold, T)
+    m = reconstruction_metrics(est, gt, threshold, f_threshold, T, protocol.beyond)
     return replace(m, icp_fitness=fitness, icp_rmse=rmse)

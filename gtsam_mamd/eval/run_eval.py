@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import tempfile
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Optional, Sequence, Union
@@ -52,7 +53,8 @@ from gtsam_mamd.errors import DataError, MamdError
 from gtsam_mamd.eval.associate import associate
 from gtsam_mamd.eval.ate import MAX_DIFF, Trajectory, evaluate_agents, joint_ate
 from gtsam_mamd.eval.plots import plot_trajectories, render_map
-from gtsam_mamd.eval.recon import backproject_depths, evaluate_reconstruction, reconstruction_metrics, voxel_downsample
+from gtsam_mamd.eval.recon import (ReconProtocol, backproject_depths, evaluate_reconstruction, reconstruction_metrics,
+                                   voxel_downsample)
 from gtsam_mamd.eval.results import eval_bytes, make_eval
 from gtsam_mamd.eval.runtime import runtime_table, summarize_runtime
 from gtsam_mamd.eval.tables import BASELINES_FILE, ate_table, load_baselines
@@ -67,8 +69,6 @@ TRAJECTORIES_PNG = "trajectories.png"
 MAP_PNG = "map.png"
 #: Pixel size (width, height) of both figures.
 FIGURE_SIZE = (1200, 900)
-#: Voxel (metres) of the reference and estimated clouds.
-RECON_VOXEL = 0.01
 
 
 @dataclass
@@ -280,7 +280,7 @@ def locate_ground_truth(agent: RunAgent, data_root: Optional[Union[str, Path]] =
 
 
 def keyframe_gt_cloud(sequence: FrameSequence, gt: Trajectory, keyframe_stamps: np.ndarray,
-                      voxel: Optional[float] = RECON_VOXEL) -> np.ndarray:
+                      voxel: Optional[float] = None) -> np.ndarray:
     """The reference cloud of one agent: the GT depth of its keyframes back-projected with GT poses.
 
     Args:
@@ -288,7 +288,7 @@ def keyframe_gt_cloud(sequence: FrameSequence, gt: Trajectory, keyframe_stamps: 
             camera's depth is undistorted first).
         gt: ground-truth poses, paired with the keyframes by timestamp (evo's 0.01 s).
         keyframe_stamps: (K,) seconds.
-        voxel: voxel size of the result in metres.
+        voxel: voxel size of the result in metres (None: every valid pixel, as the paper).
 
     Returns:
         (M, 3) float64 world points in metres.
@@ -351,11 +351,13 @@ def _names(run: Run, gts: Mapping[str, GroundTruth], sequence: Optional[str]) ->
     return scene, datasets[0] if len(datasets) == 1 else None
 
 
-def _recon(run: Run, gts: Mapping[str, GroundTruth], icp: bool) -> tuple[Optional[dict], list[str]]:
+def _recon(run: Run, gts: Mapping[str, GroundTruth], icp: bool,
+           protocol: ReconProtocol = ReconProtocol()) -> tuple[Optional[dict], list[str]]:
     """The ``recon`` section (None when it cannot be computed) and notes on what was left out.
 
     Only the agents with points in ``map.ply`` count (a fused run's map holds the reference
     component); their keyframes' joint Sim(3) maps the map onto the ground truth before ICP.
+    ``protocol`` gives the conventions (:class:`~gtsam_mamd.eval.recon.ReconProtocol`, the paper's by default).
     """
     if run.map_xyz is None or len(run.map_xyz) == 0:
         return None, ["reconstruction: the run has no map.ply points"]
@@ -373,20 +375,25 @@ def _recon(run: Run, gts: Mapping[str, GroundTruth], icp: bool) -> tuple[Optiona
             why = g.note or ("its sequence has no depth" if g.sequence is not None else "no sequence")
             notes.append(f"reconstruction: agent {name} has no GT depth ({why})")
             continue
-        clouds[name] = keyframe_gt_cloud(g.sequence, g.trajectory, run.agents[name].keyframes.timestamps)
+        clouds[name] = keyframe_gt_cloud(g.sequence, g.trajectory, run.agents[name].keyframes.timestamps,
+                                         protocol.voxel)
     if not in_map or len(clouds) != len(in_map):
         return None, notes
     T = joint_ate({n: (gts[n].trajectory, run.agents[n].keyframes) for n in in_map}, "sim3").T_align
     keep = np.ones(len(run.map_xyz), bool) if run.map_labels is None else \
         np.isin(run.map_labels, [names.index(n) for n in in_map])
-    reference = voxel_downsample(np.concatenate(list(clouds.values())), RECON_VOXEL)
-    merged = evaluate_reconstruction(run.map_xyz[keep], reference, T_align=T, icp=icp, voxel=RECON_VOXEL)
+    reference = np.concatenate(list(clouds.values()))
+    if protocol.voxel:
+        reference = voxel_downsample(reference, protocol.voxel)
+    merged = evaluate_reconstruction(run.map_xyz[keep], reference, T_align=T, icp=icp, protocol=protocol)
     out = {"merged": merged.to_dict()}
     if run.map_labels is not None and len(in_map) > 1:
         for name in in_map:
-            pts = run.map_xyz[run.map_labels == names.index(name)]
-            est = voxel_downsample(act(merged.T_est_to_gt, pts), RECON_VOXEL)
-            out[name] = reconstruction_metrics(est, clouds[name], T_est_to_gt=merged.T_est_to_gt).to_dict()
+            est = act(merged.T_est_to_gt, run.map_xyz[run.map_labels == names.index(name)])
+            if protocol.voxel:
+                est = voxel_downsample(est, protocol.voxel)
+            out[name] = reconstruction_metrics(est, clouds[name], T_est_to_gt=merged.T_est_to_gt,
+                                               beyond=protocol.beyond).to_dict()
     return out, notes
 
 
@@ -481,7 +488,8 @@ def evaluate_run(run: Union[str, Path], out: Optional[Union[str, Path]] = None,
                  gt: Union[Mapping[str, Union[str, Path]], Sequence[str], None] = None,
                  data_root: Optional[Union[str, Path]] = None, sequence: Optional[str] = None,
                  recon: bool = True, icp: bool = True, plots: bool = True,
-                 baselines_file: Optional[Union[str, Path]] = BASELINES_FILE) -> RunEvaluation:
+                 baselines_file: Optional[Union[str, Path]] = BASELINES_FILE,
+                 protocol: ReconProtocol = ReconProtocol()) -> RunEvaluation:
     """Evaluate a run folder and write ``eval.json``, ``table.md`` and the figures.
 
     Args:
@@ -496,6 +504,7 @@ def evaluate_run(run: Union[str, Path], out: Optional[Union[str, Path]] = None,
         icp: refine the map alignment with ICP.
         plots: write ``trajectories.png`` and ``map.png``.
         baselines_file: published rows printed in ``table.md`` (None: none).
+        protocol: the reconstruction conventions (the paper's by default, see docs/fidelity.md).
 
     Raises:
         DataError: a missing or malformed run, or an agent whose ground truth cannot be found.
@@ -515,12 +524,13 @@ def evaluate_run(run: Union[str, Path], out: Optional[Union[str, Path]] = None,
     notes += [f"agent {n}: {g.note}" for n, g in gts.items() if g.note]
     recon_doc = None
     if recon:
-        recon_doc, recon_notes = _recon(r, gts, icp)
+        recon_doc, recon_notes = _recon(r, gts, icp, protocol)
         notes += recon_notes
     scene, dataset = _names(r, gts, sequence)
     doc = make_eval(scene, ate, dataset=dataset, agents=names, recon=recon_doc, runtime=_runtime(r))
     doc["run"] = {"url": r.url, "layout": r.layout, "skipped": r.skipped, "notes": notes,
-                  "ground_truth": {n: g.trajectory.name for n, g in gts.items()}}
+                  "ground_truth": {n: g.trajectory.name for n, g in gts.items()},
+                  "recon_protocol": dataclasses.asdict(protocol) if recon else None}
     store = Store(run if out is None else out)
     files: dict[str, str] = {}
     if plots:

@@ -10,6 +10,9 @@ agent graph (weighted by inlier points) from the reference agent, the first one.
 chain of inter-agent edges reaches form their own components, each in the frame of its own
 first agent: they are reported, never placed by guesswork.
 
+With a metric prior (``with_scale=False``: the agents' keyframes have unit scale) every fit is SE(3),
+so the transforms keep the agents' metric scale.
+
 With ``shared_origin`` every transform is the identity (agents that started in one known frame,
 e.g. run with ``--init-from-gt``); the estimated transforms are still computed and reported.
 """
@@ -112,8 +115,10 @@ class Alignment:
         return [key for p in self.pairs for key in p.rejected]
 
 
-def fit_pair(buf: GlobalBuffer, a: int, b: int, edges: list[Edge], cfg: ServerConfig, seed: int = 0) -> PairFit:
-    """One agent pair's Sim(3) (b's frame into a's) by RANSAC over all its edges' matched points."""
+def fit_pair(buf: GlobalBuffer, a: int, b: int, edges: list[Edge], cfg: ServerConfig, seed: int = 0,
+             with_scale: bool = True) -> PairFit:
+    """One agent pair's Sim(3) (SE(3) without ``with_scale``; b's frame into a's) by RANSAC over all
+    its edges' matched points."""
     src, dst, owner, depth = [], [], [], []
     for e in edges:
         P_ei, P_ej = matched_points(e, buf.keyframes[e.i], buf.keyframes[e.j], cfg.align_points, seed)
@@ -131,7 +136,7 @@ def fit_pair(buf: GlobalBuffer, a: int, b: int, edges: list[Edge], cfg: ServerCo
         return fit
     src_all, dst_all, own = np.concatenate(src), np.concatenate(dst), np.concatenate(owner)
     threshold = cfg.align_inlier_rel * float(np.median(np.concatenate(depth)))
-    res = ransac_umeyama(src_all, dst_all, threshold, with_scale=True, iterations=cfg.align_iterations,
+    res = ransac_umeyama(src_all, dst_all, threshold, with_scale=with_scale, iterations=cfg.align_iterations,
                          min_inliers=MIN_PAIR_INLIERS, seed=seed)
     if res is None:
         fit.rejected = [(e.i, e.j) for e in edges]
@@ -150,7 +155,7 @@ def fit_pair(buf: GlobalBuffer, a: int, b: int, edges: list[Edge], cfg: ServerCo
     if inl.sum() < MIN_PAIR_INLIERS:
         fit.rejected = [(e.i, e.j) for e in edges]
         return fit
-    fit.T_ab = umeyama(src_all[inl], dst_all[inl], with_scale=True)
+    fit.T_ab = umeyama(src_all[inl], dst_all[inl], with_scale=with_scale)
     err = np.linalg.norm(sim3.act(fit.T_ab, src_all[inl]) - dst_all[inl], axis=1)
     fit.inliers, fit.rmse = int(inl.sum()), float(np.sqrt(np.mean(err ** 2)))
     return fit
@@ -192,20 +197,21 @@ def _spanning_tree(n_agents: int, fits: Iterable[PairFit]):
 
 
 def estimate_alignment(buf: GlobalBuffer, inter_edges: Iterable[Edge], cfg: ServerConfig,
-                       shared_origin: bool = False) -> Alignment:
-    """Per-agent Sim(3) transforms into the global frame.
+                       shared_origin: bool = False, with_scale: bool = True) -> Alignment:
+    """Per-agent Sim(3) transforms into the global frame (SE(3) without ``with_scale``).
 
     Args:
         buf: the keyframe buffer (poses in each agent's own frame).
         inter_edges: the accepted inter-agent edges.
         cfg: ``align_points``, ``align_inlier_rel``, ``align_iterations``, ``align_min_inliers``.
         shared_origin: use identity transforms (agents share one known start frame).
+        with_scale: fit Sim(3); False for metric priors (unit-scale keyframes): SE(3) fits.
     """
     by_pair: dict[tuple[int, int], list[Edge]] = {}
     for e in inter_edges:
         a, b = sorted((buf.agent_of[e.i], buf.agent_of[e.j]))
         by_pair.setdefault((a, b), []).append(e)
-    fits = [fit_pair(buf, a, b, edges, cfg) for (a, b), edges in sorted(by_pair.items())]
+    fits = [fit_pair(buf, a, b, edges, cfg, with_scale=with_scale) for (a, b), edges in sorted(by_pair.items())]
     estimated, component, components, tree = _spanning_tree(len(buf.agents), fits)
     transforms = {a: np.eye(4) for a in estimated} if shared_origin else estimated
     return Alignment(transforms, estimated, component, components, tree, fits, shared_origin)

@@ -88,14 +88,16 @@ def frame_poses(buf: GlobalBuffer, poses: dict[int, np.ndarray], agent: str) -> 
     return a.data.frame_poses(np.array([poses[g] for g in a.gids]).reshape(-1, 4, 4))
 
 
-def _fit_or(src: np.ndarray, dst: np.ndarray, fallback: Optional[np.ndarray]) -> Optional[np.ndarray]:
-    """Sim(3) fit of positions src -> dst, or ``fallback`` when they are too few or collinear."""
+def _fit_or(src: np.ndarray, dst: np.ndarray, fallback: Optional[np.ndarray],
+            with_scale: bool = True) -> Optional[np.ndarray]:
+    """Sim(3) (SE(3) without ``with_scale``) fit of positions src -> dst, or ``fallback`` when they
+    are too few or collinear."""
     if len(src) < 3:
         return fallback
     d = np.linalg.svd(src - src.mean(0), compute_uv=False)
     if not d[1] > 1e-9 * max(d[0], 1e-300):
         return fallback
-    return umeyama(src, dst, with_scale=True)
+    return umeyama(src, dst, with_scale=with_scale)
 
 
 def _key(buf: GlobalBuffer, gid: int) -> list:
@@ -201,7 +203,7 @@ def _summary(report: dict, out: str) -> str:
 
 
 def initial_poses(buf: GlobalBuffer, alignment: Alignment, warm: Optional[Mapping[KeyframeKey, np.ndarray]] = None,
-                  tol_rel: float = 0.05) -> dict[int, np.ndarray]:
+                  tol_rel: float = 0.05, with_scale: bool = True) -> dict[int, np.ndarray]:
     """Initial global poses: each agent's keyframes moved by its alignment transform.
 
     With ``warm`` (poses of an earlier fusion, by (agent, keyframe id)), an agent's keyframes that
@@ -209,7 +211,7 @@ def initial_poses(buf: GlobalBuffer, alignment: Alignment, warm: Optional[Mappin
     within ``tol_rel`` of the agent's extent of the aligned ones, RMS); otherwise (e.g. the agent
     was its own component before) they are first moved by the Sim(3) fit of the warm positions onto
     the aligned ones. Keyframes without a warm pose follow their predecessor by the agent's own
-    relative pose.
+    relative pose. Without ``with_scale`` (metric priors) that fit is SE(3).
     """
     out: dict[int, np.ndarray] = {}
     warm = warm or {}
@@ -227,7 +229,7 @@ def initial_poses(buf: GlobalBuffer, alignment: Alignment, warm: Optional[Mappin
         gap = np.sqrt(np.mean(np.sum((p_warm - np.array([aligned[g][:3, 3] for g in known])) ** 2, axis=1)))
         T_fix: Optional[np.ndarray] = np.eye(4)
         if gap > tol_rel * extent:
-            T_fix = _fit_or(p_warm, np.array([aligned[g][:3, 3] for g in known]), None)
+            T_fix = _fit_or(p_warm, np.array([aligned[g][:3, 3] for g in known]), None, with_scale)
             if T_fix is None:  # too few or collinear: the first warm keyframe's pose relates the frames
                 T_fix = aligned[known[0]] @ sim3.inverse(W[known[0]])
         prev: Optional[int] = None
@@ -278,19 +280,21 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
     with timer.stage("edges"):
         verified = verify(buf, candidates, prior, cfg, cache)
     accepted = [v.edge for v in verified if v.accepted]
+    metric = prior.fixes_scale(cfg.fix_scale)
     with timer.stage("align"):
-        alignment = estimate_alignment(buf, [e for e in accepted if e.kind == "inter"], cfg.server, shared_origin)
+        alignment = estimate_alignment(buf, [e for e in accepted if e.kind == "inter"], cfg.server, shared_origin,
+                                       with_scale=not metric)
     align_rejected = {k: f for p in alignment.pairs for k, f in p.edge_fracs.items() if k in p.rejected}
     graph_edges = [e for e in accepted if (e.i, e.j) not in align_rejected]
-    start = initial_poses(buf, alignment, initial, cfg.server.align_inlier_rel)
+    start = initial_poses(buf, alignment, initial, cfg.server.align_inlier_rel, with_scale=not metric)
     fixed = [buf.agents[comp[0]].gids[0] for comp in alignment.components]
     opt = dataclasses.replace(cfg.local_opt, max_iters=cfg.server.max_iters)
     with timer.stage("graph"):
         robust = robust_optimize(buf.keyframes, graph_edges, fixed, opt, cfg.server, cfg.use_calib, start,
-                                 fix_scale=prior.fixes_scale(cfg.fix_scale))
+                                 fix_scale=metric)
     poses = {g: robust.solution.poses.get(g, start[g]) for g in buf.keyframes}
     with timer.stage("output"):
-        transforms = _transforms(buf, alignment, poses)
+        transforms = _transforms(buf, alignment, poses, with_scale=not metric)
         store = Store(out)
         for agent in buf.agents:
             ts, P = frame_poses(buf, poses, agent.name)
@@ -352,17 +356,18 @@ def _placed_by(buf: GlobalBuffer, alignment: Alignment, a: int) -> str:
     return f"inter-agent edges with {buf.agents[parent].name}"
 
 
-def _transforms(buf: GlobalBuffer, alignment: Alignment, poses: dict[int, np.ndarray]) -> dict:
+def _transforms(buf: GlobalBuffer, alignment: Alignment, poses: dict[int, np.ndarray], with_scale: bool = True) -> dict:
     """transforms.json: per agent the initial, estimated and fused Sim(3) into the global frame.
 
-    ``T_fused`` is the Sim(3) fit of the agent's own keyframe positions onto its fused ones.
+    ``T_fused`` is the Sim(3) fit (SE(3) without ``with_scale``, metric priors) of the agent's own
+    keyframe positions onto its fused ones.
     """
     agents = {}
     for a in buf.agents:
         local = np.array([buf.keyframes[g].T_wc[:3, 3] for g in a.gids])
         fused = np.array([poses[g][:3, 3] for g in a.gids])
         T0 = alignment.transforms[a.index]
-        T_fused = _fit_or(local, fused, T0)
+        T_fused = _fit_or(local, fused, T0, with_scale)
         comp = alignment.component[a.index]
         agents[a.name] = {"component": comp, "frame_of": buf.agents[alignment.components[comp][0]].name,
                           "T_initial": T0.tolist(), "T_estimated": alignment.estimated[a.index].tolist(),

@@ -12,11 +12,13 @@ import pytest
 from tests.data.data_layouts import (EUROC_T_BS, HOLO_K, depth_raw, image, pose, write_euroc, write_replica,
                           write_rgbd_folder, write_tum)
 
-from gtsam_mamd.config import DatasetConfig
+from gtsam_mamd.config import DatasetConfig, load_config
+from gtsam_mamd.data.loaders.options import parse_options
+from gtsam_mamd.data.preprocess import network_frames
 from gtsam_mamd.data.loaders.tum_rgbd import FREIBURG_CAMERAS
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.data.sequence import DataWarning
-from gtsam_mamd.errors import DataError
+from gtsam_mamd.errors import ConfigError, DataError
 
 
 def rgb_of(k, w, h):
@@ -51,6 +53,22 @@ def test_replica_aria_size_camera_json_and_truncation(tmp_path):
     assert len(seq) == 4 and (seq.camera.fy, seq.camera.cx) == (51.0, 31.5)
     np.testing.assert_allclose(seq.timestamps, np.arange(4) / 10.0)
     np.testing.assert_allclose(seq[1].depth[5, 5], (1000 + 10 + 5) / 1000.0, rtol=1e-6)
+
+
+def test_aria_frames_go_to_the_network_square(tmp_path):
+    """The paper runs Aria at 512x512; MASt3R-SLAM's code crops square frames to 4:3 (dataset.square_ok=false)."""
+    aria = open_sequence(resolve_sequence(write_replica(tmp_path / "agent_0", n=1, size=(512, 512))))
+    assert aria.square
+    frame, _ = next(iter(network_frames(aria, load_config())))
+    assert frame.rgb.shape[:2] == (512, 512) and frame.camera.cy == 255.5
+    cropped, _ = next(iter(network_frames(aria, load_config(overrides=["dataset.square_ok=false"]))))
+    assert cropped.rgb.shape[:2] == (384, 512) and cropped.camera.cy == 255.5 - 64
+    other = open_sequence(resolve_sequence(write_replica(tmp_path / "part1", n=1, size=(64, 48),
+                                                         camera_json={"width": 64, "height": 48, "fx": 50.0,
+                                                                      "fy": 50.0, "cx": 31.5, "cy": 23.5})))
+    assert not other.square
+    with pytest.raises(ConfigError, match="'square' must be true or false"):
+        parse_options({"square": "yes"}, "sequences.yaml: x")
 
 
 def test_tum_association_intrinsics_and_depth_scale(tmp_path):

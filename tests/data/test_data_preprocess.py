@@ -51,6 +51,15 @@ def test_worked_sizes(size):
     assert w % 16 == 0 and h % 16 == 0
 
 
+@pytest.mark.parametrize("img_size", [512, 160])
+def test_square_ok_keeps_square_images_square(img_size):
+    tf = plan_transform(512, 512, img_size=img_size, square_ok=True)
+    assert tf.network_size == (img_size, img_size) and tf.half_crop == (0.0, 0.0)
+    assert plan_transform(640, 480, square_ok=True).network_size == (512, 384)  # only square images change
+    out, _ = preprocess(frame_of(512, 512), DatasetConfig(img_size=img_size), square_ok=True)
+    assert out.rgb.shape == (img_size, img_size, 3)
+
+
 @pytest.mark.parametrize("size,expected", [((640, 480), (160, 112)), ((752, 480), (160, 96)),
                                            ((1200, 680), (160, 80)), ((512, 512), (160, 120))])
 def test_small_image_size(size, expected):

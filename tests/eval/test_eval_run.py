@@ -54,6 +54,7 @@ def test_single_submap_outputs(single):
     assert m["chamfer"] == pytest.approx((m["accuracy"] + m["completion"]) / 2)
     assert m["completion_ratio"] == pytest.approx(100 * m["recall"])
     assert m["icp_fitness"] > 0.5 and m["n_gt"] > 1000
+    assert doc["run"]["recon_protocol"] == {"beyond": "clip", "icp": "gt_to_est", "voxel": None}  # the paper's
     rt = doc["runtime"]["per_agent"]["synth_agent1"]
     assert rt["frames"] == 120 and rt["fps"] > 0 and "matching" in rt["stages"]
     for name in ("trajectories.png", "map.png"):

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pytest
 
+from factors import sim3
 from gtsam_mamd.agent.run import run_agent
 from gtsam_mamd.config import load_config
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
@@ -25,7 +29,8 @@ def rgbd_submaps(synth_root, tmp_path_factory):
     return {name: out / name for name in AGENTS}
 
 
-def test_rgbd_two_agent_fusion_within_2_cm(rgbd_submaps, synth_root, tmp_path):
+def test_rgbd_two_agent_fusion_within_2_cm_at_metric_scale(rgbd_submaps, synth_root, tmp_path):
+    """Metric depth: the alignment is SE(3), and the fused transforms and keyframe scales are exactly 1."""
     cfg = load_config(overrides=SYNTH_OVERRIDES)
     result = fuse([rgbd_submaps[a] for a in AGENTS], tmp_path, make_prior("rgbd", device="cpu"), cfg)
     assert result.report["components"] == [list(AGENTS)]
@@ -37,3 +42,10 @@ def test_rgbd_two_agent_fusion_within_2_cm(rgbd_submaps, synth_root, tmp_path):
         pairs[name] = (Trajectory(ts, poses, name), Trajectory.read(tmp_path / "trajectories" / f"{name}.txt"))
     joint = joint_ate(pairs, "sim3")
     assert joint.rmse <= 0.02, f"joint ATE {joint.rmse:.4f} m"
+    agents = json.loads((tmp_path / "transforms.json").read_text())["agents"]
+    for name, t in agents.items():
+        for key in ("T_initial", "T_estimated", "T_fused"):
+            assert sim3.scale(np.array(t[key])) == pytest.approx(1.0, abs=1e-12), (name, key, t[key])
+        assert t["scale"] == pytest.approx(1.0, abs=1e-12), (name, t["scale"])
+    scales = [float(sim3.scale(T)) for T in result.poses.values()]
+    assert np.allclose(scales, 1.0, rtol=0, atol=1e-12), f"keyframe scales {min(scales)}..{max(scales)}"

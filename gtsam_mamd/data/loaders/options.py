@@ -10,11 +10,16 @@ from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.io import camera_from_mapping, read_calib_yaml
 from gtsam_mamd.errors import ConfigError
 
-#: Default cameras by dataset (spec multiagent_peers §A.9).
+#: Default cameras by dataset, from MAGiC-SLAM's dataset configs (github.com/VladimirYugay/MAGiC-SLAM):
+#: ``configs/ReplicaMultiagent/replica_multiagent.yaml`` (the NICE-SLAM Replica camera, H 680, W 1200,
+#: fx = fy = 600, cx 599.5, cy 339.5) and ``configs/AriaMultiagent/aria_multiagent.yaml`` (H = W = 512,
+#: fx = fy = 280, cx = cy = 255.5).
 CAMERA_PRESETS: dict[str, Camera] = {
     "replica": Camera(1200, 680, 600.0, 600.0, 599.5, 339.5),
     "aria": Camera(512, 512, 280.0, 280.0, 255.5, 255.5),
 }
+#: Presets whose square frames go to the network square (the paper runs Aria at 512x512).
+SQUARE_PRESETS = ("aria",)
 
 #: Frame rate (Hz) assumed for formats without timestamps, unless a rate is given.
 DEFAULT_RATE = 30.0
@@ -31,6 +36,7 @@ class LoaderOptions:
         depth_scale: stored depth units per metre.
         rate: frame rate in Hz for formats whose timestamps are ``index / rate``.
         gt: a TUM ground-truth file (relative paths are relative to the sequence folder).
+        square: square frames go to the network square (None: for the :data:`SQUARE_PRESETS`).
     """
 
     camera: Optional[Camera] = None
@@ -38,6 +44,14 @@ class LoaderOptions:
     depth_scale: Optional[float] = None
     rate: Optional[float] = None
     gt: Optional[str] = None
+    square: Optional[bool] = None
+
+    def square_for(self, camera: Camera) -> bool:
+        """Whether a sequence with this camera keeps square frames square: ``square`` when given,
+        else for a :data:`SQUARE_PRESETS` preset or camera."""
+        if self.square is not None:
+            return self.square
+        return self.preset in SQUARE_PRESETS or any(camera == CAMERA_PRESETS[p] for p in SQUARE_PRESETS)
 
 
 def _positive(value: Any, key: str, where: str) -> float:
@@ -61,7 +75,7 @@ def parse_options(data: Optional[Mapping[str, Any]], where: str, base: Optional[
         return LoaderOptions()
     if not isinstance(data, Mapping):
         raise ConfigError(f"{where}: 'options' must be a mapping, got {data!r}")
-    known = {"camera", "preset", "depth_scale", "rate", "gt"}
+    known = {"camera", "preset", "depth_scale", "rate", "gt", "square"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"{where}: unknown option(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
@@ -79,10 +93,14 @@ def parse_options(data: Optional[Mapping[str, Any]], where: str, base: Optional[
     gt = data.get("gt")
     if gt is not None and not isinstance(gt, (str, Path)):
         raise ConfigError(f"{where}: 'gt' must be a file path, got {gt!r}")
+    square = data.get("square")
+    if square is not None and not isinstance(square, bool):
+        raise ConfigError(f"{where}: 'square' must be true or false, got {square!r}")
     return LoaderOptions(
         camera=camera,
         preset=preset,
         depth_scale=None if data.get("depth_scale") is None else _positive(data["depth_scale"], "depth_scale", where),
         rate=None if data.get("rate") is None else _positive(data["rate"], "rate", where),
         gt=None if gt is None else str(gt),
+        square=square,
     )

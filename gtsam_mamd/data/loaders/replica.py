@@ -12,7 +12,8 @@ Colour and depth files are paired by sorted order. A ``traj.txt`` with more pose
 is truncated with a warning (the CP-SLAM data has extra poses); fewer poses is an error.
 Timestamps are ``index / rate`` with rate from ``camera.json``, the options or 30 Hz.
 Without ``camera.json`` the camera is the options' preset, else the Replica (1200x680) or Aria
-(512x512) camera chosen by the image size.
+(512x512) camera chosen by the image size. Aria's square frames go to the network square
+(``LoaderOptions.square_for``), as the paper runs them.
 """
 
 from __future__ import annotations
@@ -91,4 +92,5 @@ def open_replica(root: Path, options: LoaderOptions) -> FileSource:
     depth_scale = options.depth_scale or _meta_number(meta, "depth_scale", DEFAULT_DEPTH_SCALE, cam_json)
     records = [FrameRecord(k / rate, img, depths[k] if depths else None, poses[k])
                for k, img in enumerate(images)]
-    return FileSource("replica_multiagent", root, camera, records, depth_scale=depth_scale)
+    return FileSource("replica_multiagent", root, camera, records, depth_scale=depth_scale,
+                      square=options.square_for(camera))

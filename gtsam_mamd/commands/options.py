@@ -19,6 +19,9 @@ def add_run_options(p: argparse.ArgumentParser, default_prior: Optional[str],
                    help="override one config key, e.g. --set tracking.huber=2.0 (repeatable)")
     p.add_argument("--data-root", default=None, metavar="DIR", help="dataset root (default: $MAMD_DATA, else ./data)")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    p.add_argument("--precision", choices=("auto", "tf32", "fp32", "fp16", "bf16"), default=None,
+                   help="MASt3R encoder/decoder precision (default: auto, float32 with TF32 matmuls on CUDA as "
+                        "MASt3R-SLAM, float32 on CPU; fp16/bf16: autocast)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated prior (default: 0)")
 
 

@@ -36,6 +36,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     opts = RunOptions(prior=args.prior, checkpoint=args.checkpoint, config=args.config, overrides=tuple(args.overrides),
                       calib=args.calib, data_root=args.data_root, device=args.device, seed=args.seed,
+                      precision=args.precision,
                       init_from_gt=args.init_from_gt, publish_every=args.publish_every)
     if args.prior == "mast3r":
         from gtsam_mamd.errors import CheckpointError

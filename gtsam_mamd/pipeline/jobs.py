@@ -28,6 +28,7 @@ class RunOptions:
     data_root: Optional[str] = None
     device: Optional[str] = None
     seed: int = 0
+    precision: Optional[str] = None
     init_from_gt: bool = False
     publish_every: int = 0
 
@@ -120,7 +121,8 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
     try:
         cfg = load_config(opts.config, opts.overrides, calib=opts.calib)
         spec = resolve_sequence(job.seq, data_root=opts.data_root, fmt=job.fmt)
-        prior = make_prior(opts.prior, checkpoint=opts.checkpoint, device=opts.device, seed=opts.seed)
+        prior = make_prior(opts.prior, checkpoint=opts.checkpoint, device=opts.device, seed=opts.seed,
+                           precision=opts.precision)
         run = run_agent(spec, job.out, prior, cfg, agent_id=job.agent_id, progress=False,
                         publish_every=opts.publish_every, init_from_gt=opts.init_from_gt)
     except MamdError as exc:

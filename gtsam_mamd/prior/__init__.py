@@ -19,7 +19,8 @@ PRIORS = ("mast3r", "rgbd", "simulated")
 
 
 def make_prior(name: str, checkpoint: Optional[str | os.PathLike] = None,
-               device: Optional[torch.device | str] = None, seed: int = 0) -> PointmapPrior:
+               device: Optional[torch.device | str] = None, seed: int = 0,
+               precision: Optional[str] = None) -> PointmapPrior:
     """Build a prior by name.
 
     Args:
@@ -27,11 +28,13 @@ def make_prior(name: str, checkpoint: Optional[str | os.PathLike] = None,
         checkpoint: MASt3R checkpoint path (``mast3r`` only; default ``$MAST3R_CHECKPOINT``).
         device: torch device; CUDA when available by default.
         seed: noise seed of the ``simulated`` prior.
+        precision: MASt3R's encoder/decoder precision (``mast3r`` only; see
+            :data:`gtsam_mamd.prior.mast3r.model.PRECISIONS`; default ``auto``).
     """
     if name == "mast3r":
         from gtsam_mamd.prior.mast3r.prior import Mast3rPrior
 
-        return Mast3rPrior(checkpoint, device)
+        return Mast3rPrior(checkpoint, device, precision=precision)
     if name == "rgbd":
         from gtsam_mamd.prior.rgbd import RGBDPrior
 

@@ -85,8 +85,8 @@ class SubmapData:
 
     @property
     def calibrated(self) -> bool:
-        """The run was calibrated (``use_calib`` in the manifest's config)."""
-        return bool((self.manifest.get("config") or {}).get("use_calib", False))
+        """The run was calibrated (the manifest's ``use_calib``, else its config's)."""
+        return bool(self.manifest.get("use_calib", (self.manifest.get("config") or {}).get("use_calib", False)))
 
     def points(self, r: int) -> np.ndarray:
         """Keyframe row ``r``'s canonical points (H, W, 3) float64 in its camera.

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from gtsam_mamd.prior.mast3r import Mast3r, Mast3rConfig
+from gtsam_mamd.prior.mast3r.model import float32_matmuls, resolve_precision
 from gtsam_mamd.prior.mast3r.rope import RoPE2D, grid_positions
 
 TINY = Mast3rConfig(enc_embed_dim=64, enc_depth=2, enc_num_heads=2, dec_embed_dim=48, dec_depth=10, dec_num_heads=2)
@@ -204,7 +205,7 @@ def test_symmetric_batch_equals_two_decodes_per_pair(tiny):
 
 
 def test_bf16_autocast_keeps_float32_heads_close(tiny):
-    """The reduced-precision path (the CUDA default is fp16) exercised on CPU with bf16."""
+    """The reduced-precision path (``--precision fp16/bf16`` on CUDA) exercised on CPU with bf16."""
     x = images(2, 32, 48, seed=6)
     ref = tiny.decode(*tiny.encode(x).split(1), (32, 48))
     tiny.precision = "bf16"
@@ -222,8 +223,27 @@ def test_bf16_autocast_keeps_float32_heads_close(tiny):
         assert ((a.X - b.X).norm(dim=-1) <= 0.1 * b.X.norm(dim=-1) + 1e-3).float().mean() > 0.95
 
 
+@pytest.mark.parametrize("precision,cuda,cpu", [("auto", "tf32", "fp32"), ("tf32", "tf32", "fp32"),
+                                                ("fp32", "fp32", "fp32"), ("fp16", "fp16", "fp16"),
+                                                ("bf16", "bf16", "bf16")])
+def test_precision_resolves_per_device(precision, cuda, cpu):
+    """The CUDA default is float32 with TF32 matmuls, as MASt3R-SLAM (no autocast); fp16/bf16 are options."""
+    assert (resolve_precision(precision, "cuda"), resolve_precision(precision, "cpu")) == (cuda, cpu)
+
+
+def test_tf32_is_switched_on_for_cuda_only_and_restored():
+    before = torch.get_float32_matmul_precision()
+    with float32_matmuls("tf32", "cuda"):
+        assert torch.get_float32_matmul_precision() == "high" and torch.backends.cudnn.allow_tf32
+    with float32_matmuls("fp32", "cuda"):
+        assert torch.get_float32_matmul_precision() == "highest" and not torch.backends.cudnn.allow_tf32
+    with float32_matmuls("tf32", "cpu"):
+        assert torch.get_float32_matmul_precision() == before
+    assert torch.get_float32_matmul_precision() == before
+
+
 def test_auto_precision_is_float32_on_cpu_and_bad_inputs_are_refused(tiny):
-    assert Mast3r(TINY).amp_dtype() is None
+    assert Mast3r(TINY).amp_dtype() is None and Mast3r(TINY).resolved_precision == "fp32"
     with pytest.raises(ValueError, match="precision"):
         Mast3r(TINY, precision="fp8")
     with pytest.raises(ValueError, match="multiples of 16"):

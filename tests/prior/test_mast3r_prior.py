@@ -152,3 +152,17 @@ def test_a_built_model_can_be_shared(prior):
     assert shared.model is prior.model and shared.device == prior.device
     f = frame(40)
     assert torch.equal(shared.mono(f)[0], prior.mono(dataclasses.replace(f, encoding=None))[0])
+
+
+def test_precision_flag_reaches_the_model(tiny_ckpt):
+    """``--precision`` parses for the SLAM commands and ``make_prior`` hands it to MASt3R."""
+    from gtsam_mamd.cli import build_parser
+    from gtsam_mamd.prior import make_prior
+
+    args = build_parser().parse_args(["agent", "--seq", "x", "--out", "y", "--precision", "bf16"])
+    assert args.precision == "bf16"
+    assert build_parser().parse_args(["agent", "--seq", "x", "--out", "y"]).precision is None
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["agent", "--seq", "x", "--out", "y", "--precision", "fp8"])
+    assert make_prior("mast3r", tiny_ckpt, device="cpu", precision="bf16").model.precision == "bf16"
+    assert make_prior("mast3r", tiny_ckpt, device="cpu").model.resolved_precision == "fp32"  # CPU: strict float32

@@ -5,8 +5,11 @@ turns each image into ``feat`` (B, N, C_enc), N = HW/256 tokens in row-major pat
 decoder takes an ordered pair of encodings (i, j) and returns one ``ViewOutput`` per view, both
 expressed in camera i: ``(X_ii, C_ii, D_ii, Q_ii)`` and ``(X_ji, C_ji, D_ji, Q_ji)``.
 
-On CUDA the encoder and decoder run under autocast (fp16 by default, the precision MASt3R was
-trained with); the heads always run in float32 with autocast off, as the reference does.
+Precision (``precision``, :data:`PRECISIONS`): by default (``auto``) the encoder and decoder run in
+float32 with TF32 matrix products on CUDA (``tf32``), as MASt3R-SLAM runs them (``main.py`` sets
+``torch.backends.cuda.matmul.allow_tf32``), and in strict float32 elsewhere. ``fp32`` is strict
+float32 on CUDA too; ``fp16`` and ``bf16`` run them under autocast. The heads always run in float32
+with autocast off, as the reference does (``mast3r_slam/mast3r_utils.py``, ``decoder``).
 """
 
 from __future__ import annotations
@@ -21,7 +24,38 @@ from gtsam_mamd.prior.mast3r.blocks import DecoderBlock, EncoderBlock, LayerNorm
 from gtsam_mamd.prior.mast3r.heads import Mast3rHead, ViewOutput
 from gtsam_mamd.prior.mast3r.rope import RoPE2D
 
-PRECISIONS = ("auto", "fp32", "fp16", "bf16")
+PRECISIONS = ("auto", "tf32", "fp32", "fp16", "bf16")
+#: Autocast dtype of each resolved precision (None: float32, no autocast).
+_AMP_DTYPES = {"tf32": None, "fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}
+
+
+def resolve_precision(precision: str, device_type: str) -> str:
+    """The precision that ``precision`` (one of :data:`PRECISIONS`) means on a ``device_type``
+    (``"cuda"``, ``"cpu"``...): ``auto`` is ``tf32`` on CUDA, ``fp32`` elsewhere; TF32 exists on CUDA only."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision={precision!r}: expected one of {', '.join(PRECISIONS)}")
+    if precision == "auto" or (precision == "tf32" and device_type != "cuda"):
+        return "tf32" if device_type == "cuda" else "fp32"
+    return precision
+
+
+@contextlib.contextmanager
+def float32_matmuls(precision: str, device_type: str):
+    """On CUDA, float32 matrix products and convolutions in TF32 for ``tf32``, in full float32 for the
+    other precisions, restored afterwards; nothing elsewhere."""
+    if device_type != "cuda":
+        yield
+        return
+    previous = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision("high" if precision == "tf32" else "highest")
+    try:
+        with torch.backends.cudnn.flags(enabled=torch.backends.cudnn.enabled,
+                                        benchmark=torch.backends.cudnn.benchmark,
+                                        deterministic=torch.backends.cudnn.deterministic,
+                                        allow_tf32=precision == "tf32"):
+            yield
+    finally:
+        torch.set_float32_matmul_precision(previous)
 
 
 @dataclass(frozen=True)
@@ -80,8 +114,9 @@ class Mast3r(nn.Module):
 
     Args:
         config: architecture; the released checkpoint's by default.
-        precision: autocast dtype of encoder and decoder: ``"fp16"``, ``"bf16"``, ``"fp32"``, or
-            ``"auto"`` (fp16 on CUDA, fp32 elsewhere). Heads always run in float32.
+        precision: encoder and decoder precision, one of :data:`PRECISIONS`: ``"auto"`` (float32 with
+            TF32 matmuls on CUDA, as MASt3R-SLAM; float32 elsewhere), ``"tf32"``, ``"fp32"`` (strict),
+            ``"fp16"`` or ``"bf16"`` (autocast). Heads always run in float32.
     """
 
     def __init__(self, config: Mast3rConfig = Mast3rConfig(), precision: str = "auto"):
@@ -110,25 +145,32 @@ class Mast3r(nn.Module):
 
     @precision.setter
     def precision(self, value: str) -> None:
-        if value not in PRECISIONS:
-            raise ValueError(f"precision={value!r}: expected one of {', '.join(PRECISIONS)}")
+        resolve_precision(value, "cpu")  # validates
         self._precision = value
 
     @property
     def device(self) -> torch.device:
         return self.mask_token.device
 
+    @property
+    def resolved_precision(self) -> str:
+        """The precision on the current device (``auto`` resolved, see :func:`resolve_precision`)."""
+        return resolve_precision(self.precision, self.device.type)
+
     def amp_dtype(self) -> torch.dtype | None:
         """The autocast dtype of the encoder and decoder on the current device (None = float32)."""
-        if self.precision == "auto":
-            return torch.float16 if self.device.type == "cuda" else None
-        return {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}[self.precision]
+        return _AMP_DTYPES[self.resolved_precision]
 
-    def _autocast(self) -> contextlib.AbstractContextManager:
-        dtype = self.amp_dtype()
-        if dtype is None or not torch.amp.is_autocast_available(self.device.type):
-            return contextlib.nullcontext()
-        return torch.autocast(device_type=self.device.type, dtype=dtype)
+    @contextlib.contextmanager
+    def _autocast(self):
+        """The encoder's and decoder's precision: autocast for fp16/bf16, TF32 or strict float32 matmuls."""
+        dtype, device_type = self.amp_dtype(), self.device.type
+        with float32_matmuls(self.resolved_precision, device_type):
+            if dtype is None or not torch.amp.is_autocast_available(device_type):
+                yield
+            else:
+                with torch.autocast(device_type=device_type, dtype=dtype):
+                    yield
 
     def grid(self, shape: tuple[int, int]) -> tuple[int, int]:
         """The (h, w) patch grid of an (H, W) image; H and W must be multiples of the patch size."""

@@ -59,8 +59,9 @@ class Mast3rPrior(PointmapPrior):
         checkpoint: the official ``.pth`` (or Hugging Face directory); defaults to ``$MAST3R_CHECKPOINT``.
         device: defaults to CUDA when available, else CPU.
         model: an already built network (e.g. shared by several agents); ``checkpoint`` is then unused.
-        precision: encoder/decoder autocast precision, see ``Mast3r`` (default ``"auto"``: fp16 on
-            CUDA, fp32 on CPU; a shared ``model`` keeps its own unless this is given).
+        precision: encoder/decoder precision, see ``Mast3r`` (default ``"auto"``: float32 with TF32
+            matmuls on CUDA as MASt3R-SLAM, float32 on CPU; a shared ``model`` keeps its own unless
+            this is given).
         retrieval_tokens: how many encoder tokens, largest L2 norm first, go to ``Encoding.retrieval``
             (None: all of them).
         batch_size: pairs per batched decode in ``pairs_symmetric`` (each pair decodes two orders).

@@ -2,7 +2,7 @@
 
 Reports per-stage wall time (best of ``--repeat``), peak memory (CPU: growth of the peak RSS;
 CUDA: max allocated above the weights), FLOPs counted on the meta device with FlopCounterMode
-beside the spec's (§9, 512x384), and the achieved GFLOP/s. Ends with one JSON line.
+beside the reference counts at 512x384 (MASt3R-SLAM's input), and the achieved GFLOP/s. Ends with one JSON line.
 
     python bench/mast3r.py            # 512x384, the MASt3R-SLAM input
     python bench/mast3r.py --quick    # 256x192

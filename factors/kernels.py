@@ -51,7 +51,8 @@ def _chain(D: torch.Tensor, sR: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
 
 def ray_dist_residual(X_i: torch.Tensor, X_j: torch.Tensor, T_ij: torch.Tensor,
                       jacobian: bool = True) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
-    """Uncalibrated ray + distance residual of MASt3R-SLAM (spec §4.2, §8.2).
+    """Uncalibrated ray + distance residual of MASt3R-SLAM (its ``tracker.py`` ``opt_pose_ray_dist_sim3``
+    and the backend's ``gauss_newton_rays``; paper Eq. 6 plus the distance term).
 
     With ``P = T_ij X_j``: ``e = [psi(P) - psi(X_i), |P| - |X_i|]`` (prediction minus measurement).
 
@@ -82,7 +83,8 @@ def pixel_logdepth_residual(X_j: torch.Tensor, uv_i: torch.Tensor, logz_i: torch
                             T_ij: torch.Tensor, K: torch.Tensor, size: Optional[tuple[int, int]] = None,
                             border: float = -10.0, depth_eps: float = 1e-6, jacobian: bool = True
                             ) -> tuple[torch.Tensor, Optional[torch.Tensor], torch.Tensor]:
-    """Calibrated pixel + log-depth residual (spec §4.3, §8.3).
+    """Calibrated pixel + log-depth residual (MASt3R-SLAM's ``tracker.py``
+    ``opt_pose_calib_sim3`` and the backend's ``gauss_newton_calib``).
 
     With ``P = T_ij X_j``: ``e = [fx Px/Pz + cx - u_i, fy Py/Pz + cy - v_i, log Pz - logz_i]``.
 

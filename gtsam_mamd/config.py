@@ -20,7 +20,7 @@ from gtsam_mamd.errors import ConfigError
 
 @dataclass
 class DatasetConfig:
-    """Input handling (spec §1)."""
+    """Input handling (MASt3R-SLAM's ``dataset`` section; docs/fidelity.md)."""
 
     subsample: int = 1
     max_frames: Optional[int] = None
@@ -33,7 +33,7 @@ class DatasetConfig:
 
 @dataclass
 class MatchingConfig:
-    """Iterative projective matching (spec §3)."""
+    """Iterative projective matching (MASt3R-SLAM's ``matching`` section)."""
 
     max_iter: int = 10
     lambda_init: float = 1e-8
@@ -45,7 +45,7 @@ class MatchingConfig:
 
 @dataclass
 class TrackingConfig:
-    """Frame-to-keyframe tracking, fusion and keyframe selection (spec §4-§6)."""
+    """Frame-to-keyframe tracking, fusion and keyframe selection (MASt3R-SLAM's ``tracking`` section)."""
 
     min_match_frac: float = 0.05
     max_iters: int = 50
@@ -72,7 +72,7 @@ class TrackingConfig:
 
 @dataclass
 class LocalOptConfig:
-    """The agent's keyframe graph (spec §7-§8)."""
+    """The agent's keyframe graph (MASt3R-SLAM's ``local_opt`` section; docs/fidelity.md)."""
 
     pin: int = 1
     C_conf: float = 0.0
@@ -96,7 +96,7 @@ class LocalOptConfig:
 
 @dataclass
 class RetrievalConfig:
-    """Keyframe retrieval for loop edges and relocalisation (spec §7.1-§7.2)."""
+    """Keyframe retrieval for loop edges and relocalisation (MASt3R-SLAM's ``retrieval`` section)."""
 
     k: int = 3
     min_thresh: Optional[float] = None
@@ -104,7 +104,7 @@ class RetrievalConfig:
 
 @dataclass
 class RelocConfig:
-    """Relocalisation after tracking loss (spec §6.2)."""
+    """Relocalisation after tracking loss (MASt3R-SLAM's ``reloc`` section)."""
 
     min_match_frac: float = 0.3
     strict: bool = True

@@ -1,6 +1,7 @@
 """One agent's local SLAM: tracking, keyframes, retrieval loop edges, the local graph, relocalisation.
 
-The state machine follows MASt3R-SLAM (spec §4, §6-§8), single-threaded and deterministic:
+The state machine follows MASt3R-SLAM (its ``main.py``, ``tracker.py`` and ``global_opt.py``;
+docs/fidelity.md), single-threaded and deterministic:
 
 - **INIT** (first frame): mono prediction, keyframe 0 at the identity, fixed in all 7 DOF.
 - **TRACKING**: each frame is tracked against the current keyframe and fused into it. When the

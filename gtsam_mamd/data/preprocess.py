@@ -143,7 +143,8 @@ def resample_depth(depth: np.ndarray, tf: PreprocessTransform) -> np.ndarray:
 
 @functools.lru_cache(maxsize=16)
 def undistortion(camera: Camera, center_principle_point: bool = True) -> tuple[Camera, np.ndarray, np.ndarray]:
-    """The undistorted camera ``K_opt`` (alpha = 0) and the (H, W) float32 remap tables (spec §1.3)."""
+    """The undistorted camera ``K_opt`` (alpha = 0) and the (H, W) float32 remap tables (MASt3R-SLAM's
+    ``Intrinsics.from_calib``)."""
     size = camera.size
     dist = np.array(camera.dist if camera.dist else (0.0, 0.0, 0.0, 0.0), dtype=np.float64)
     K_opt, _ = cv2.getOptimalNewCameraMatrix(camera.K, dist, size, 0, size,

@@ -13,7 +13,8 @@ def pixel_grid(H: int, W: int, dtype: torch.dtype = torch.float32, device=None) 
 
 
 def constrain_to_rays(X: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Calibrated pointmap (spec §1.4): keep each point's z, put it on its pixel's ray.
+    """Calibrated pointmap: keep each point's z, put it on its pixel's ray (MASt3R-SLAM's
+    ``constrain_points_to_ray``, ``geometry.py``).
 
     Args:
         X: (..., H, W, 3) points in the camera.

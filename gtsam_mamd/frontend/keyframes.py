@@ -1,4 +1,4 @@
-"""Keyframes and the keyframe-selection rule (spec §6.1)."""
+"""Keyframes and the keyframe-selection rule (MASt3R-SLAM's ``FrameTracker.track``)."""
 
 from __future__ import annotations
 

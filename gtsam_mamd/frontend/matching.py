@@ -1,4 +1,4 @@
-"""Iterative projective matching (MASt3R-SLAM, spec §3).
+"""Iterative projective matching (MASt3R-SLAM's ``matching.py`` and ``matching_kernels.cu``).
 
 For every pixel n of image 2, whose point ``X_21[n]`` is expressed in camera 1, find the pixel p
 of image 1 whose ray ``psi(X_11[p])`` equals the ray ``psi(X_21[n])``:

@@ -1,4 +1,4 @@
-"""Frame-to-keyframe tracking (spec §4): prior pair, projective matching, IRLS Sim(3), fusion.
+"""Frame-to-keyframe tracking (MASt3R-SLAM's ``tracker.py``): prior pair, projective matching, IRLS Sim(3), fusion.
 
 One call of :meth:`FrameTracker.track` processes frame f against the current keyframe k:
 

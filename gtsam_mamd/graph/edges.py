@@ -1,4 +1,5 @@
-"""Keyframe-graph edges: symmetric prior decoding and two-way projective matching (spec §7.3).
+"""Keyframe-graph edges: symmetric prior decoding and two-way projective matching (MASt3R-SLAM's
+``global_opt.py`` ``add_factors``).
 
 An edge (i, j) is computed once: the prior decodes (i, j) and (j, i), the matcher matches both
 directions from the identity, and the edge stores for every pixel of j the matched pixel of i

@@ -1,4 +1,5 @@
-"""Preprocessing to the network resolution against MASt3R's rules (spec §1.2-§1.3, model spec §2)."""
+"""Preprocessing to the network resolution against MASt3R's rules (MASt3R-SLAM's ``resize_img`` and
+``Intrinsics``)."""
 
 from __future__ import annotations
 

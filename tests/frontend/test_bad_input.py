@@ -55,7 +55,7 @@ def test_tracking_reports_the_loss(prior, bad):
     assert res.match_frac < 0.05 and not res.new_keyframe
     assert np.all(np.isfinite(res.T_wf))
     assert kf.pointmap.N == N, "a lost frame is not fused into the keyframe"
-    assert tracker.idx_init is not None, "the matches are kept even when tracking fails (spec §4.1)"
+    assert tracker.idx_init is not None, "the matches are kept even when tracking fails (as MASt3R-SLAM's FrameTracker)"
     # the tracker recovers on the next good frame
     res = tracker.track(frame(2), kf, kf.T_wc)
     assert res.ok, res.reason

@@ -1,4 +1,5 @@
-"""The keyframe rule (spec §6.1): the two overlap fractions by hand, and a trigger when overlap drops."""
+"""The keyframe rule (MASt3R-SLAM's ``FrameTracker.track``): the two overlap fractions by hand, and a
+trigger when overlap drops."""
 
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
-"""Iterative projective matching (spec §3) on analytically rendered pointmaps.
+"""Iterative projective matching (MASt3R-SLAM's ``matching.py``) on analytically rendered pointmaps.
 
 The scene is a box room with a floating panel, seen by two pinhole cameras with a known relative
 pose; pointmaps come from ray casting, descriptors from a smooth random field on the surfaces. The
 vectorised matcher is checked against the true reprojection and against a slow float64 per-pixel
-reference written here from the spec's description.
+reference written here from MASt3R-SLAM's ``matching_kernels.cu`` (docs/fidelity.md).
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def chebyshev(idx: torch.Tensor, p_true: np.ndarray, W: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# A slow float64 reference, one pixel at a time, written from the spec's description.
+# A slow float64 reference, one pixel at a time, written from MASt3R-SLAM's matching kernels.
 
 def ref_ray_image(X: np.ndarray) -> np.ndarray:
     H, W, _ = X.shape

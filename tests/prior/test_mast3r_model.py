@@ -33,7 +33,7 @@ def images(b, h, w, seed):
 
 
 def official_state_shapes(enc=1024, enc_depth=24, dec=768, dec_depth=12, desc=24):
-    """The official AsymmetricMASt3R state_dict layout, enumerated from the model spec (§6)."""
+    """The official AsymmetricMASt3R state_dict layout, enumerated from naver/mast3r's model."""
     s = {"mask_token": (1, 1, dec), "patch_embed.proj.weight": (enc, 3, 16, 16), "patch_embed.proj.bias": (enc,)}
 
     def norm(p, d):

@@ -3,7 +3,7 @@
 Images are grey and are returned as 3-channel RGB. Timestamps are nanoseconds in the files and
 seconds here. The camera (``intrinsics`` and radial-tangential ``distortion_coefficients`` of
 ``sensor.yaml``) is distorted, and the sequence is marked ``always_undistort``: preprocessing
-undistorts it even in uncalibrated mode, as MASt3R-SLAM does (spec §1.3).
+undistorts it even in uncalibrated mode, as MASt3R-SLAM's ``EurocDataset`` does.
 
 Ground truth comes from the options' TUM file if given (nanosecond timestamps are converted),
 else from ``mav0/state_groundtruth_estimate0/data.csv`` if present. That file gives the pose of

@@ -3,7 +3,7 @@
 Depth and ground truth are associated with each colour image by the nearest timestamp within
 ``MAX_DT`` (as TUM's ``associate.py``); a colour image without a match has no depth or no pose.
 The intrinsics and distortion are the Freiburg calibrations chosen by ``freiburgN`` in the
-folder's path (spec §10.1); depth is ``value / 5000`` metres.
+folder's path (MASt3R-SLAM's ``TUMDataset``); depth is ``value / 5000`` metres.
 """
 
 from __future__ import annotations

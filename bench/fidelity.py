@@ -177,7 +177,8 @@ def main() -> None:
             _scene(tmp, "holo", holo, "rgbd", HOLO_OVERRIDES, protocols, "HoloLens clip, rgbd prior, 256 px", results)
             holo2 = resolve_sequence("holo_agent2")
             _agent(holo2, tmp / "h2b", "rgbd", HOLO_OVERRIDES)
-            settings = (("metric: SE(3), unit scales (default)", ()), ("fix_scale=false (Sim(3))", ("fix_scale=false",)))
+            settings = (("metric: SE(3), unit scales (default)", ()),
+                        ("fix_scale=false (Sim(3))", ("fix_scale=false",)))
             fused = {label: _fuse([tmp / "holo0", tmp / "h2b"], tmp / f"f{k}", "rgbd", HOLO_OVERRIDES + o,
                                   [holo, holo2]) for k, (label, o) in enumerate(settings)}
             _print("HoloLens clip, agents 1 + 2 fused (metric prior on the server)", fused)

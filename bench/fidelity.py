@@ -128,15 +128,6 @@ def _fuse(submaps, out: Path, prior_name: str, overrides, specs) -> dict:
             "joint_ate_sim3_cm": round(100 * joint_ate(pairs, "sim3").rmse, 3), "wall_s": round(wall, 1)}
 
 
-def _scene(tmp: Path, key: str, spec, prior_name: str, overrides, protocols, title: str, results: dict) -> None:
-    """The agent variants on one scene, then the reconstruction conventions on its default run."""
-    rows = {label: _agent(spec, tmp / f"{key}{k}", prior_name, overrides + o) for k, (label, o) in enumerate(VARIANTS)}
-    _print(f"{title} (tracking stop, graph solver)", rows)
-    recon = _recon(tmp / f"{key}0", spec, protocols)
-    _print(f"{title}: reconstruction conventions (default run)", recon)
-    results[f"{key}_agent"], results[f"{key}_recon"] = rows, recon
-
-
 def _print(title: str, rows: dict) -> None:
     print(f"\n{title}")
     for label, row in rows.items():
@@ -163,8 +154,12 @@ def main() -> None:
         tmp = Path(tmp)
         generate_scene(tmp / "data" / "SynthMultiagent", agents=2, frames=120, size=(128, 96), seed=0)
         synth = resolve_sequence("synth_agent1", data_root=tmp / "data")
-        _scene(tmp, "synth", synth, "simulated", SYNTH_OVERRIDES, protocols, "Synthetic scene, simulated prior, 128x96",
-               results)
+        rows = {label: _agent(synth, tmp / f"synth{k}", "simulated", SYNTH_OVERRIDES + o)
+                for k, (label, o) in enumerate(VARIANTS)}
+        _print("Synthetic scene, simulated prior, 128x96 (tracking stop, graph solver)", rows)
+        recon = _recon(tmp / "synth0", synth, protocols)
+        _print("Synthetic scene: reconstruction conventions (default run)", recon)
+        results["synth_agent"], results["synth_recon"] = rows, recon
         calib_row = _agent(synth, tmp / "sc", "simulated", SYNTH_OVERRIDES + ("dataset.subsample=1",), calib=True)
         calib = _recon(tmp / "sc", synth, {"paper": ReconProtocol()}, calibrated_too=True)
         _print("Synthetic scene, calibrated: map on the keyframe rays vs the predicted pointmap", calib)
@@ -173,16 +168,20 @@ def main() -> None:
             clip = find_shared_data_root()[0] / "hololens_000"
             if not (clip / "images").is_dir():
                 sys.exit(f"the HoloLens clip is not at {clip}: set $MAMD_SHARED_DATA, or run with --quick")
-            holo = resolve_sequence("holo_agent1")
-            _scene(tmp, "holo", holo, "rgbd", HOLO_OVERRIDES, protocols, "HoloLens clip, rgbd prior, 256 px", results)
-            holo2 = resolve_sequence("holo_agent2")
-            _agent(holo2, tmp / "h2b", "rgbd", HOLO_OVERRIDES)
+            holo, holo2 = resolve_sequence("holo_agent1"), resolve_sequence("holo_agent2")
+            results["holo_agent"] = {VARIANTS[0][0]: _agent(holo, tmp / "holo0", "rgbd", HOLO_OVERRIDES)}
+            results["holo_recon"] = _recon(tmp / "holo0", holo, protocols)
+            _print("HoloLens clip, rgbd prior, 256 px: reconstruction conventions (default run)", results["holo_recon"])
+            _agent(holo2, tmp / "holo2", "rgbd", HOLO_OVERRIDES)
             settings = (("metric: SE(3), unit scales (default)", ()),
                         ("fix_scale=false (Sim(3))", ("fix_scale=false",)))
-            fused = {label: _fuse([tmp / "holo0", tmp / "h2b"], tmp / f"f{k}", "rgbd", HOLO_OVERRIDES + o,
+            fused = {label: _fuse([tmp / "holo0", tmp / "holo2"], tmp / f"f{k}", "rgbd", HOLO_OVERRIDES + o,
                                   [holo, holo2]) for k, (label, o) in enumerate(settings)}
             _print("HoloLens clip, agents 1 + 2 fused (metric prior on the server)", fused)
             results["holo_fused"] = fused
+            for k, (label, o) in enumerate(VARIANTS[1:], start=1):
+                results["holo_agent"][label] = _agent(holo, tmp / f"holo{k}", "rgbd", HOLO_OVERRIDES + o)
+            _print("HoloLens clip, rgbd prior, 256 px (tracking stop, graph solver)", results["holo_agent"])
     print(json.dumps(results))
 
 

@@ -135,22 +135,27 @@ def robust_cost(e: torch.Tensor, sqrt_info: torch.Tensor, k: float, loss: str = 
 
 def normal_equations(e: torch.Tensor, J: torch.Tensor, sqrt_info: torch.Tensor, k: float,
                      loss: str = "huber") -> tuple[torch.Tensor, torch.Tensor]:
-    """IRLS-weighted Gram matrix of ``[J | e]`` and the robust cost.
+    """IRLS-weighted Gram matrix of ``[J | e]`` and the robust cost, accumulated in float64.
 
     Whitens per component with ``sqrt_info`` (0 excludes a component), computes the IRLS weights
     ``w`` at this linearisation point, and returns ``G = [s J, s e]^T diag(w) [s J, s e]``:
     ``G[:7, :7]`` is the Gauss-Newton Hessian, ``G[:7, 7]`` the gradient and ``G[7, 7]`` the
     weighted squared error, so that ``sum w (s (e + J dx))^2 = [dx; 1]^T G [dx; 1]``.
 
+    The residuals and Jacobians may be float32 (the per-pixel work), but the sum over N rows is
+    always float64: with the default sigmas (ray 0.003 against distance 10) the 7x7 Hessian's
+    condition number is close to float32's precision, and a float32 sum's rounding depends on the
+    CPU's vector width, enough to make G indefinite on one CPU and not on another.
+
     Args:
         e: (.., N, C) residuals; J: (.., N, C, 7); sqrt_info: (.., N, C).
 
     Returns:
-        G (.., 8, 8) and the robust cost ``sum rho(s e)`` (..).
+        G (.., 8, 8) float64 and the robust cost ``sum rho(s e)`` (..) float64.
     """
-    b = sqrt_info * e
+    b = (sqrt_info * e).double()
     w = irls_weight(b, k, loss)
-    A = torch.cat([sqrt_info[..., None] * J, b[..., None]], dim=-1)
+    A = torch.cat([sqrt_info[..., None].double() * J.double(), b[..., None]], dim=-1)
     A = A.reshape(*A.shape[:-3], -1, 8)
     Aw = A * w.reshape(*w.shape[:-2], -1, 1)
     G = A.transpose(-1, -2) @ Aw

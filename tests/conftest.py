@@ -53,3 +53,18 @@ def synth_submaps(synth_root, tmp_path_factory) -> dict[str, Path]:
                   cfg, progress=False)
         submaps[name] = out / name
     return submaps
+
+
+#: Test files whose results go through a whole agent or server run, or through the tracker's
+#: solve: ``.ci/run`` runs them a second time under another CPU kernel capability
+#: (``ATEN_CPU_CAPABILITY=default``), so that no result depends on the CPU it ran on.
+END_TO_END = ("tests/agent/", "tests/server/", "tests/eval/test_eval_run.py", "tests/frontend/test_tracking.py",
+              "tests/frontend/test_pose_numerics.py", "tests/realdata/")
+
+
+def pytest_collection_modifyitems(config, items):
+    root = Path(__file__).resolve().parent.parent
+    for item in items:
+        rel = Path(str(item.fspath)).resolve().relative_to(root).as_posix()
+        if rel.startswith(END_TO_END):
+            item.add_marker(pytest.mark.e2e)

@@ -37,8 +37,12 @@ class AgentRun:
     out: str
 
 
-def submap_from_slam(slam: AgentSLAM, manifest: dict) -> SubmapData:
-    """The agent's state as plain submap arrays."""
+def submap_from_slam(slam: AgentSLAM, manifest: dict, point_dtype: type = np.float16) -> SubmapData:
+    """The agent's state as plain submap arrays.
+
+    ``point_dtype``: storage type of the canonical pointmaps ``X`` and confidences ``C`` (float16,
+    the submap format's; ``bench/precision.py`` compares float32).
+    """
     kfs = slam.keyframes
     enc_keys = sorted(kfs[0].frame.encoding.arrays) if kfs else []
     frames = slam.frames
@@ -48,8 +52,8 @@ def submap_from_slam(slam: AgentSLAM, manifest: dict) -> SubmapData:
         frame_index=np.array([k.frame.index for k in kfs], dtype=np.int64),
         timestamp=np.array([k.frame.timestamp for k in kfs], dtype=np.float64),
         T_wc=np.array([k.T_wc for k in kfs], dtype=np.float64).reshape(-1, 4, 4),
-        X=np.stack([k.pointmap.X.cpu().numpy() for k in kfs]).astype(np.float16),
-        C=np.stack([k.pointmap.C_mean.cpu().numpy() for k in kfs]).astype(np.float16),
+        X=np.stack([k.pointmap.X.cpu().numpy() for k in kfs]).astype(point_dtype),
+        C=np.stack([k.pointmap.C_mean.cpu().numpy() for k in kfs]).astype(point_dtype),
         N=np.array([k.pointmap.N for k in kfs], dtype=np.int32),
         rgb=np.stack([k.frame.rgb for k in kfs]),
         encodings={key: [k.frame.encoding.arrays[key] for k in kfs] for key in enc_keys},

@@ -74,6 +74,8 @@ class AgentStats:
     loop_candidates: int = 0
     loop_edges: int = 0
     solves: int = 0
+    #: tracked frames whose pose solve needed damping (an ill-conditioned, not a lost, frame)
+    damped_frames: int = 0
     messages: list[str] = field(default_factory=list)
 
 
@@ -143,6 +145,7 @@ class AgentSLAM:
             self.stats.messages.append(f"frame {frame.index}: tracking lost ({res.reason})")
             self.mode = Mode.RELOC
             return FrameRecord(frame.index, frame.timestamp, -1, np.eye(4), "lost")
+        self.stats.damped_frames += res.damped > 0
         # the motion from the last frame, both poses from before this frame's keyframe solve; rigid part only
         R, t, _ = sim3.decompose(sim3.relative(self._T_last, res.T_wf))
         self._velocity = sim3.make(R, t)

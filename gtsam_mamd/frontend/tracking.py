@@ -62,6 +62,7 @@ class TrackResult:
         X_ff, C_ff: (H, W, 3), (H, W) the frame's own pointmap (a new keyframe's initial map).
         idx_f2k: (H*W,) the refined matches, reused as the next frame's initialisation.
         iterations: Gauss-Newton iterations of the last round.
+        damped: iterations of the last round solved with damping (an ill-conditioned system).
     """
 
     ok: bool
@@ -75,6 +76,7 @@ class TrackResult:
     C_ff: Optional[torch.Tensor] = None
     idx_f2k: Optional[torch.Tensor] = None
     iterations: int = 0
+    damped: int = 0
 
 
 class FrameTracker:
@@ -127,8 +129,7 @@ class FrameTracker:
                 sol = solve_pose(residual, T_start, cfg.huber, cfg.max_iters, cfg.rel_error, cfg.delta_norm,
                                  dtype=X_ff.dtype, device=X_ff.device, fix_scale=self.fix_scale)
             if not sol.ok:
-                return TrackResult(False, "singular tracking system", keyframe.T_wc @ T_kf, T_kf, match_frac,
-                                   idx_f2k=idx)
+                return TrackResult(False, sol.reason, keyframe.T_wc @ T_kf, T_kf, match_frac, idx_f2k=idx)
             T_new = sol.T if pred.T_ij is None or _near(sol.T, T_start) else T_start
             moved = float(np.linalg.norm(sim3.log(sim3.inverse(T_kf) @ T_new)))
             agrees = pred.T_ij is not None and float(np.linalg.norm(sim3.log(sim3.inverse(T_start) @ T_new))) \
@@ -142,7 +143,7 @@ class FrameTracker:
         match_frac_k, unique_frac = keyframe_fractions(valid_kf, idx, valid_match, H * W)
         new_kf = is_new_keyframe(match_frac_k, unique_frac, cfg.match_frac_thresh)
         return TrackResult(True, "", keyframe.T_wc @ T_kf, T_kf, match_frac, unique_frac, new_kf,
-                           pred.X_ii, pred.C_ii, idx, sol.iterations)
+                           pred.X_ii, pred.C_ii, idx, sol.iterations, sol.damped)
 
     def _residual(self, frame: Frame, keyframe: Keyframe, X_f: torch.Tensor, sqrt_q: torch.Tensor):
         """Residual of the matched frame points ``X_f`` (N, 3) (on their rays when calibrated)."""

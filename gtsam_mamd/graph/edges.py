@@ -28,7 +28,9 @@ class Edge:
         i, j: node ids (an agent's keyframe ids, or the server's global ids).
         idx_i2j: (H_j*W_j,) int32, for every pixel of j the matched pixel of i.
         valid_j: (H_j*W_j,) bool, the match is geometrically valid and ``Q_j > Q_conf``.
-        Q_j: (H_j*W_j,) float16 match confidence ``sqrt(Q_ii[idx_i2j] Q_ji)``.
+        Q_j: (H_j*W_j,) float32 match confidence ``sqrt(Q_ii[idx_i2j] Q_ji)``; float32, not float16,
+            because MASt3R's confidences are unbounded and the most confident matches would
+            overflow float16's 65504 to inf (and be dropped as non-finite by the factors).
         idx_j2i, valid_i, Q_i: the same from i's pixels into j.
         kind: ``"sequential"`` (consecutive keyframes), ``"loop"`` (retrieved, same agent) or
             ``"inter"`` (between agents).
@@ -94,8 +96,8 @@ def match_pairs(prior: PointmapPrior, pairs: Sequence[tuple[Keyframe, Keyframe]]
             results = _match_directions(dirs, matching) if same_shape else \
                 [_match_directions([d], matching)[0] for d in dirs]
             (idx_i2j, vm_j, Q_j), (idx_j2i, vm_i, Q_i) = results
-            edges.append(Edge(ki.id, kj.id, idx_i2j.int(), vm_j & (Q_j > Q_conf), Q_j.half(),
-                              idx_j2i.int(), vm_i & (Q_i > Q_conf), Q_i.half(), kind))
+            edges.append(Edge(ki.id, kj.id, idx_i2j.int(), vm_j & (Q_j > Q_conf), Q_j.float(),
+                              idx_j2i.int(), vm_i & (Q_i > Q_conf), Q_i.float(), kind))
     return edges
 
 

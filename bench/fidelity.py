@@ -16,7 +16,7 @@ clip (``holo_agent1``, rgbd prior, 256 px, 100 frames), one agent run per settin
 
     python bench/fidelity.py [--quick]
 
-``--quick`` skips the HoloLens clip. Ends with one line of JSON.
+``--quick`` skips the HoloLens clip, ``--real-only`` the synthetic scene. Ends with one line of JSON.
 """
 
 from __future__ import annotations
@@ -134,14 +134,55 @@ def _print(title: str, rows: dict) -> None:
         print(f"  {label:<44} " + ", ".join(f"{k} {v}" for k, v in row.items()))
 
 
+def _synthetic(tmp: Path, protocols: dict, results: dict) -> None:
+    """The synthetic scene: the agent variants, the reconstruction conventions, the calibrated map."""
+    from gtsam_mamd.data.registry import resolve_sequence
+    from gtsam_mamd.data.synth import generate_scene
+    from gtsam_mamd.eval.recon import ReconProtocol
+
+    generate_scene(tmp / "data" / "SynthMultiagent", agents=2, frames=120, size=(128, 96), seed=0)
+    synth = resolve_sequence("synth_agent1", data_root=tmp / "data")
+    rows = {label: _agent(synth, tmp / f"synth{k}", "simulated", SYNTH_OVERRIDES + o)
+            for k, (label, o) in enumerate(VARIANTS)}
+    _print("Synthetic scene, simulated prior, 128x96 (tracking stop, graph solver)", rows)
+    recon = _recon(tmp / "synth0", synth, protocols)
+    _print("Synthetic scene: reconstruction conventions (default run)", recon)
+    results["synth_agent"], results["synth_recon"] = rows, recon
+    calib_row = _agent(synth, tmp / "sc", "simulated", SYNTH_OVERRIDES + ("dataset.subsample=1",), calib=True)
+    calib = _recon(tmp / "sc", synth, {"paper": ReconProtocol()}, calibrated_too=True)
+    _print("Synthetic scene, calibrated: map on the keyframe rays vs the predicted pointmap", calib)
+    results["synth_calib"] = {"agent": calib_row, "recon": calib}
+
+
+def _real(tmp: Path, protocols: dict, results: dict) -> None:
+    """The HoloLens clip: fusion with the metric prior both ways, the conventions, the agent variants."""
+    from gtsam_mamd.data.registry import find_shared_data_root, resolve_sequence
+
+    clip = find_shared_data_root()[0] / "hololens_000"
+    if not (clip / "images").is_dir():
+        sys.exit(f"the HoloLens clip is not at {clip}: set $MAMD_SHARED_DATA, or run with --quick")
+    holo, holo2 = resolve_sequence("holo_agent1"), resolve_sequence("holo_agent2")
+    results["holo_agent"] = {VARIANTS[0][0]: _agent(holo, tmp / "holo0", "rgbd", HOLO_OVERRIDES)}
+    _agent(holo2, tmp / "holo2", "rgbd", HOLO_OVERRIDES)
+    settings = (("metric: SE(3), unit scales (default)", ()), ("fix_scale=false (Sim(3))", ("fix_scale=false",)))
+    fused = {label: _fuse([tmp / "holo0", tmp / "holo2"], tmp / f"f{k}", "rgbd", HOLO_OVERRIDES + o, [holo, holo2])
+             for k, (label, o) in enumerate(settings)}
+    _print("HoloLens clip, agents 1 + 2 fused (metric prior on the server)", fused)
+    results["holo_fused"] = fused
+    results["holo_recon"] = _recon(tmp / "holo0", holo, protocols)
+    _print("HoloLens clip, rgbd prior, 256 px: reconstruction conventions (default run)", results["holo_recon"])
+    for k, (label, o) in enumerate(VARIANTS[1:], start=1):
+        results["holo_agent"][label] = _agent(holo, tmp / f"holo{k}", "rgbd", HOLO_OVERRIDES + o)
+    _print("HoloLens clip, rgbd prior, 256 px (tracking stop, graph solver)", results["holo_agent"])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the synthetic scene only")
+    ap.add_argument("--real-only", action="store_true", help="the HoloLens clip only")
     args = ap.parse_args()
     import torch
 
-    from gtsam_mamd.data.registry import find_shared_data_root, resolve_sequence
-    from gtsam_mamd.data.synth import generate_scene
     from gtsam_mamd.eval.recon import ReconProtocol
 
     torch.set_num_threads(1)
@@ -151,37 +192,10 @@ def main() -> None:
                  "voxel=0.01": ReconProtocol(voxel=0.01), "ours before (exclude, est->GT, 1 cm)": ReconProtocol.ours()}
     results: dict = {"machine": info["cpu"]}
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        generate_scene(tmp / "data" / "SynthMultiagent", agents=2, frames=120, size=(128, 96), seed=0)
-        synth = resolve_sequence("synth_agent1", data_root=tmp / "data")
-        rows = {label: _agent(synth, tmp / f"synth{k}", "simulated", SYNTH_OVERRIDES + o)
-                for k, (label, o) in enumerate(VARIANTS)}
-        _print("Synthetic scene, simulated prior, 128x96 (tracking stop, graph solver)", rows)
-        recon = _recon(tmp / "synth0", synth, protocols)
-        _print("Synthetic scene: reconstruction conventions (default run)", recon)
-        results["synth_agent"], results["synth_recon"] = rows, recon
-        calib_row = _agent(synth, tmp / "sc", "simulated", SYNTH_OVERRIDES + ("dataset.subsample=1",), calib=True)
-        calib = _recon(tmp / "sc", synth, {"paper": ReconProtocol()}, calibrated_too=True)
-        _print("Synthetic scene, calibrated: map on the keyframe rays vs the predicted pointmap", calib)
-        results["synth_calib"] = {"agent": calib_row, "recon": calib}
+        if not args.real_only:
+            _synthetic(Path(tmp), protocols, results)
         if not args.quick:
-            clip = find_shared_data_root()[0] / "hololens_000"
-            if not (clip / "images").is_dir():
-                sys.exit(f"the HoloLens clip is not at {clip}: set $MAMD_SHARED_DATA, or run with --quick")
-            holo, holo2 = resolve_sequence("holo_agent1"), resolve_sequence("holo_agent2")
-            results["holo_agent"] = {VARIANTS[0][0]: _agent(holo, tmp / "holo0", "rgbd", HOLO_OVERRIDES)}
-            results["holo_recon"] = _recon(tmp / "holo0", holo, protocols)
-            _print("HoloLens clip, rgbd prior, 256 px: reconstruction conventions (default run)", results["holo_recon"])
-            _agent(holo2, tmp / "holo2", "rgbd", HOLO_OVERRIDES)
-            settings = (("metric: SE(3), unit scales (default)", ()),
-                        ("fix_scale=false (Sim(3))", ("fix_scale=false",)))
-            fused = {label: _fuse([tmp / "holo0", tmp / "holo2"], tmp / f"f{k}", "rgbd", HOLO_OVERRIDES + o,
-                                  [holo, holo2]) for k, (label, o) in enumerate(settings)}
-            _print("HoloLens clip, agents 1 + 2 fused (metric prior on the server)", fused)
-            results["holo_fused"] = fused
-            for k, (label, o) in enumerate(VARIANTS[1:], start=1):
-                results["holo_agent"][label] = _agent(holo, tmp / f"holo{k}", "rgbd", HOLO_OVERRIDES + o)
-            _print("HoloLens clip, rgbd prior, 256 px (tracking stop, graph solver)", results["holo_agent"])
+            _real(Path(tmp), protocols, results)
     print(json.dumps(results))
 
 

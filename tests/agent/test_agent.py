@@ -79,10 +79,11 @@ def test_relocalises_after_a_black_gap(synth_root):
     gt = np.array([seq[int(i)].T_wc_gt for i in idx])
     res = ate(Trajectory(ts, gt, "gt"), Trajectory(ts, poses, "est"), "sim3")
     length = _path_length(gt)
-    assert res.rmse < 0.02 * length
+    assert res.rmse < 0.02 * length, f"ATE {res.rmse:.4f} m over a {length:.2f} m path"
     # the relocalised frames are placed as well as the rest, not just re-attached somewhere
     after = idx >= first_back
-    assert after.sum() >= 10 and res.errors[after].max() < 0.05 * length
+    assert after.sum() >= 10 and res.errors[after].max() < 0.05 * length, \
+        f"{after.sum()} frames after relocalisation, worst error {res.errors[after].max():.4f} m"
 
 
 def test_cli_reports_missing_checkpoint_and_unknown_sequence(capsys, tmp_path, monkeypatch):

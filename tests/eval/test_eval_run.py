@@ -43,14 +43,15 @@ def test_single_submap_outputs(single):
     assert doc["agents"] == ["synth_agent1"] and doc["run"]["layout"] == "submap"
     for subset in ("keyframes", "frames"):
         rec = doc["ate"][subset]["per_agent"]["synth_agent1"]
-        assert rec["sim3"]["rmse"] < 0.03, rec["sim3"]  # metres; the path is ~4.5 m long
+        assert rec["sim3"]["rmse"] < 0.03, f"ATE {rec['sim3']['rmse']:.4f} m"  # the path is ~4.5 m long
         assert rec["sim3"]["rmse"] <= rec["se3"]["rmse"] + 1e-12
         assert rec["sim3"]["n"] > 10
     assert doc["ate"]["frames"]["per_agent"]["synth_agent1"]["sim3"]["n"] == 120
     joint = doc["ate"]["keyframes"]["joint"]["sim3"]["rmse"]
     assert joint == pytest.approx(doc["ate"]["keyframes"]["per_agent"]["synth_agent1"]["sim3"]["rmse"])
     m = doc["recon"]["merged"]
-    assert m["accuracy"] < 0.08 and m["completion"] < 0.05 and m["fscore"] > 0.8
+    assert m["accuracy"] < 0.08 and m["completion"] < 0.05 and m["fscore"] > 0.8, \
+        f"accuracy {m['accuracy']:.4f} m, completion {m['completion']:.4f} m, F-score {m['fscore']:.3f}"
     assert m["chamfer"] == pytest.approx((m["accuracy"] + m["completion"]) / 2)
     assert m["completion_ratio"] == pytest.approx(100 * m["recall"])
     assert m["icp_fitness"] > 0.5 and m["n_gt"] > 1000
@@ -126,12 +127,13 @@ def test_fused_layout(fused):
     assert doc["run"]["skipped"] == {"/runs/bad": "checksum mismatch", "ghost": "no keyframes/ghost.txt in the run"}
     for subset in ("keyframes", "frames"):
         joint = doc["ate"][subset]["joint"]["sim3"]
-        assert joint["rmse"] < 0.03 and abs(joint["scale"] - 1) < 0.01  # agents already in the GT frame
+        assert joint["rmse"] < 0.03 and abs(joint["scale"] - 1) < 0.01, \
+            f"joint ATE {joint['rmse']:.4f} m, scale {joint['scale']:.4f}"  # agents already in the GT frame
         assert set(joint["per_agent"]) == set(AGENTS)
     assert set(doc["recon"]) == {"merged", *AGENTS}
-    assert doc["recon"]["merged"]["fscore"] > 0.8
+    assert doc["recon"]["merged"]["fscore"] > 0.8, f"F-score {doc['recon']['merged']['fscore']:.3f}"
     for name in AGENTS:  # each agent against its own keyframes' cloud
-        assert doc["recon"][name]["accuracy"] < 0.08 and doc["recon"][name]["n_est"] > 1000
+        assert doc["recon"][name]["accuracy"] < 0.08 and doc["recon"][name]["n_est"] > 1000, doc["recon"][name]
     rt = doc["runtime"]
     assert set(rt["per_agent"]) == set(AGENTS) and rt["overall"]["frames"] == 360
     assert rt["server"]["seconds"] == 2.5 and rt["server"]["stages"]["edges"]["seconds"] == 1.5

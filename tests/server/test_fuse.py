@@ -96,8 +96,8 @@ def test_agent_transforms_match_the_truth(clean, gts, synth_submaps):
         s_true = float(sim3.scale(own[a]) / sim3.scale(own[ref]))
         for which in ("T_initial", "T_fused"):
             T = np.array(result.transforms["agents"][a][which])
-            assert _rotation_deg(T, R_true) < 1.0, (a, which)
-            assert abs(float(sim3.scale(T)) / s_true - 1) < 0.02, (a, which)
+            rot, scale_err = _rotation_deg(T, R_true), abs(float(sim3.scale(T)) / s_true - 1)
+            assert rot < 1.0 and scale_err < 0.02, f"{a} {which}: rotation {rot:.3f} deg, scale error {scale_err:.4f}"
 
 
 def test_outputs_and_report(clean, synth_submaps):

@@ -1,42 +1,48 @@
-"""Shared machinery of the dense match factors: IRLS robustification and 8-row compression.
+"""Shared machinery of the dense match factors: IRLS robustification, 8-row compression, and the
+GTSAM idioms (equals, print, pickle, clone, rekey).
 
-A dense factor holds N matches between keyframes i and j and a residual kernel from
-:mod:`factors.kernels`. Each call of GTSAM's error function computes ``T_ij = T_wi^-1 T_wj`` from
-the two keys (or from a fixed anchor pose), evaluates the kernel, and returns either
+A dense factor holds N matches between keyframes i and j and a residual kernel. Each call of
+GTSAM's error function computes ``T_ij = T_wi^-1 T_wj`` from the two keys (or from a fixed anchor
+pose), evaluates the kernel, and returns either
 
-- **compressed** (default): the Gram matrix ``G = [J r]^T W [J r]`` (8 x 8) of the IRLS-weighted
-  system is factored as ``G = R^T R`` and the factor returns the 8-row residual ``R[:, 7]`` with
-  Jacobian ``R[:, :7]`` for key j and ``-R[:, :7] Ad(T_ij^-1)`` for key i. The linear model is
-  exactly the dense one, ``|R [dx; 1]|^2 = sum w |s (e + J dx)|^2``, so the optimum and every
-  iterate are the same, while GTSAM sees 8 rows instead of ``C N``;
+- **compressed** (default): the Gram matrix ``G = [J r]^T W [J r]`` (8 x 8, float64) of the
+  IRLS-weighted system is factored as ``G = R^T R`` and the factor returns the 8-row residual
+  ``R[:, 7]`` with Jacobian ``R[:, :7]`` for key j and ``-R[:, :7] Ad(T_ij^-1)`` for key i. The
+  linear model is exactly the dense one, ``|R [dx; 1]|^2 = sum w |s (e + J dx)|^2``, so the optimum
+  and every iterate are the same, while GTSAM sees 8 rows instead of ``C N``;
 - **dense**: the ``C N`` rows ``sqrt(w) s e`` with Jacobian ``sqrt(w) s J``.
 
 Robust losses are applied per residual component, inside the factor, with IRLS weights frozen at
 the linearisation point. In error-only calls (``H is None``) the factor returns a vector whose
 half squared norm is the true robust cost ``sum rho(s e)``: ``[0, ..., 0, sqrt(2 cost)]``
 compressed, or ``sign(x) sqrt(2 rho(x))`` per row dense. So ``factor.error(values)`` is the true
-cost and GTSAM's Levenberg-Marquardt accept/reject test is right (its predicted decrease only
-needs the model's gradient, which IRLS gives exactly).
+cost and GTSAM's Levenberg-Marquardt accept/reject test is right. Consequently ``dim()`` is the
+number of rows GTSAM sees (8 compressed), not the number of residuals: use :meth:`residuals` and
+:meth:`chi2` for per-ray residuals and chi-square tests.
+
+Memory: the data and the callback live in a :class:`DenseResiduals` object that never refers
+back to the factor, so a factor dropped with its graph is freed (a callback bound to the factor
+itself would form a reference cycle through C++ that Python's collector cannot see).
 """
 
 from __future__ import annotations
 
+import copy
 from typing import Optional, Sequence
 
 import gtsam
 import numpy as np
 import torch
 
-from factors.robust import check_loss, irls_weight, rho
-from factors.sim3 import adjoint, from_gtsam, inverse
+from factors import fast
+from factors.kernels import normal_equations
+from factors.robust import LOSS_CODES, irls_weight, rho
+from factors.inputs import key, number
+from factors.sim3 import inverse, to_gtsam
 
 #: Rows of a compressed factor: 7 pose directions plus the residual norm.
 COMPRESSED_DIM = 8
-
-
-def _to_tensor(x, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x,
-                           dtype=dtype, device=device)
+BACKENDS = ("auto", "fast", "torch")
 
 
 def gram_sqrt(G: np.ndarray) -> np.ndarray:
@@ -46,94 +52,298 @@ def gram_sqrt(G: np.ndarray) -> np.ndarray:
     decomposition (negative round-off eigenvalues clipped), which still satisfies
     ``|R[:, 7]|^2 = G[7, 7]``.
     """
-    try:
-        return np.linalg.cholesky(G).T
-    except np.linalg.LinAlgError:
-        lam, V = np.linalg.eigh(0.5 * (G + G.T))
-        return (V * np.sqrt(np.clip(lam, 0.0, None))).T
+    if fast.AVAILABLE:
+        R = fast.cholesky_upper(G)
+        if R is not None:
+            return R
+    else:
+        try:
+            return np.linalg.cholesky(G).T
+        except np.linalg.LinAlgError:
+            pass
+    lam, V = np.linalg.eigh(0.5 * (G + G.T))
+    return (V * np.sqrt(np.clip(lam, 0.0, None))).T
+
+
+class DenseResiduals:
+    """The data, parameters and GTSAM callback of one dense factor (no reference to the factor).
+
+    Subclasses set ``rows``, ``names`` (row names), the numpy data arrays listed in ``arrays``,
+    and implement :meth:`torch_residual` and :meth:`fast_gram`.
+    """
+
+    rows: int
+    names: tuple[str, ...]
+    arrays: tuple[str, ...]
+    params: tuple[str, ...] = ()
+
+    def __init__(self, keys: Sequence[int], T_wi: Optional[np.ndarray], sigmas: np.ndarray, loss: str,
+                 k: float, compress: bool, weight: float, dtype: torch.dtype, device, backend: str):
+        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+            raise TypeError(f"dtype must be a torch floating dtype, got {dtype!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.keys = [int(k_) for k_ in keys]
+        self.T_wi = T_wi
+        self.sigmas = sigmas
+        self.loss, self.k = loss, float(k)
+        self.compress = bool(compress)
+        self.weight = float(weight)
+        self.dtype = dtype
+        self.device = torch.device(device)
+        if backend == "fast" and not fast.AVAILABLE:
+            raise ValueError("backend='fast' needs numba (pip install gtsam-mamd[fast])")
+        self.backend = backend
+        self._torch: Optional[dict] = None
+        self._S_iw: Optional[gtsam.Similarity3] = None
+
+    # ---- data ------------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        return len(self.sqrt_info)
+
+    @property
+    def use_fast(self) -> bool:
+        return self.compress and self.backend != "torch" and fast.AVAILABLE and self.device.type == "cpu"
+
+    def tensors(self) -> dict:
+        """The data arrays as torch tensors of the factor's dtype and device (cached)."""
+        if self._torch is None:
+            self._torch = {name: torch.as_tensor(getattr(self, name), dtype=self.dtype, device=self.device)
+                           for name in self.arrays}
+        return self._torch
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_torch"] = None
+        state["_S_iw"] = None
+        state["device"] = str(self.device)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.device = torch.device(state["device"])
+
+    def copy(self, keys: Optional[Sequence[int]] = None) -> "DenseResiduals":
+        """A copy sharing the (never modified) data arrays, with its own parameters."""
+        other = copy.copy(self)
+        if keys is not None:
+            other.keys = [int(k_) for k_ in keys]
+        return other
+
+    # ---- maths -----------------------------------------------------------------------------
+    def torch_residual(self, T_ij: torch.Tensor, jacobian: bool
+                       ) -> tuple[torch.Tensor, Optional[torch.Tensor], torch.Tensor]:
+        """Residuals (N, C), Jacobians (N, C, 7) or None, and sqrt-information (N, C)."""
+        raise NotImplementedError
+
+    def fast_system(self, M: np.ndarray, Ad: Optional[np.ndarray], jacobian: bool) -> "fast.System":
+        """The compiled compressed system at ``T_ij`` given as ``Similarity3.matrix()`` M
+        (see :mod:`factors.fast`), weighted by ``self.weight``."""
+        raise NotImplementedError
+
+    def relative(self, values: gtsam.Values) -> gtsam.Similarity3:
+        """``T_ij = T_wi^-1 T_wj`` as a ``gtsam.Similarity3``, from the values (or the fixed anchor)."""
+        if self.T_wi is None:
+            return values.atSimilarity3(self.keys[0]).between(values.atSimilarity3(self.keys[1]))
+        if self._S_iw is None:
+            self._S_iw = to_gtsam(inverse(self.T_wi))
+        return self._S_iw.compose(values.atSimilarity3(self.keys[0]))
+
+    def relative_pose(self, values: gtsam.Values) -> np.ndarray:
+        """``T_ij = T_wi^-1 T_wj`` (4, 4) in our convention."""
+        M = self.relative(values).matrix()
+        return M / M[3, 3]
+
+    def whitened(self, values: gtsam.Values) -> torch.Tensor:
+        """Whitened residuals ``s e`` (N, C) at ``values`` (0 for excluded components)."""
+        T = torch.as_tensor(self.relative_pose(values), dtype=self.dtype, device=self.device)
+        e, _, s = self.torch_residual(T, jacobian=False)
+        return s * e
+
+    def cost(self, values: gtsam.Values) -> float:
+        """The robust cost ``weight * sum rho(s e)``."""
+        if self.use_fast:
+            return self.fast_system(self.relative(values).matrix(), None, False).cost
+        return float(self.weight * rho(self.whitened(values), self.k, self.loss).sum())
+
+    def __call__(self, this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
+        """GTSAM's error function: residual rows, and Jacobians into ``H`` when it is a list."""
+        S_ij = self.relative(values)
+        M = S_ij.matrix()
+        two_keys = self.T_wi is None
+        if self.use_fast:
+            Ad = S_ij.inverse().AdjointMap() if H is not None and two_keys else None
+            out = self.fast_system(M, Ad, H is not None)
+            if H is None:
+                err = np.zeros(COMPRESSED_DIM)
+                err[-1] = np.sqrt(2.0 * out.cost)
+                return err
+            if out.ok:
+                if two_keys:
+                    H[0], H[1] = out.Hi, out.Hj
+                else:
+                    H[0] = out.Hj
+                return out.err
+            R = gram_sqrt(out.G)
+            err, Hj = R[:, 7].copy(), R[:, :7]
+        else:
+            T_t = torch.as_tensor(M / M[3, 3], dtype=self.dtype, device=self.device)
+            e, J, s = self.torch_residual(T_t, jacobian=H is not None)
+            b = s * e
+            if H is None:
+                r = self.weight * rho(b, self.k, self.loss)
+                if self.compress:
+                    out = np.zeros(COMPRESSED_DIM)
+                    out[-1] = np.sqrt(2.0 * float(r.sum()))
+                    return out
+                return (torch.sign(b) * torch.sqrt(2.0 * r)).reshape(-1).cpu().double().numpy()
+            if self.compress:
+                G, _ = normal_equations(e, J, s, self.k, self.loss)
+                R = gram_sqrt(self.weight * G.cpu().double().numpy())
+                err, Hj = R[:, 7].copy(), R[:, :7]
+            else:
+                sw = torch.sqrt(self.weight * irls_weight(b, self.k, self.loss)) * s
+                err = (sw * e).reshape(-1).cpu().double().numpy()
+                Hj = (sw[..., None] * J).reshape(-1, 7).cpu().double().numpy()
+        if two_keys:
+            H[0] = -Hj @ S_ij.inverse().AdjointMap()
+            H[1] = np.ascontiguousarray(Hj)
+        else:
+            H[0] = np.ascontiguousarray(Hj)
+        return err
+
+    @property
+    def loss_code(self) -> int:
+        return LOSS_CODES[self.loss]
 
 
 class DenseMatchFactor(gtsam.CustomFactor):
     """Base class: a ``gtsam.CustomFactor`` on one or two ``gtsam.Similarity3`` keys.
 
-    Subclasses implement :meth:`residual` (the kernel call) and set ``self.rows`` (components per
-    match). Attributes that may be changed between optimisations: ``weight`` (scales the whole
-    factor's cost and information, e.g. for graduated non-convexity over loop edges; the robust
-    threshold stays in sigmas of the unscaled residual).
+    Everything about the matches lives in ``self.model`` (a :class:`DenseResiduals`); its
+    attributes read through the factor (``f.sqrt_info``, ``f.k``, ``f.loss``, ...). ``weight`` may
+    be changed between optimisations: it scales the whole factor's cost and information (e.g. for
+    graduated non-convexity over loop edges; the robust threshold stays in sigmas of the unscaled
+    residual).
     """
 
-    rows: int
+    def __init__(self, model: DenseResiduals):
+        self.model = model
+        dim = COMPRESSED_DIM if model.compress else model.rows * model.n
+        super().__init__(gtsam.noiseModel.Unit.Create(dim), list(model.keys), model)
 
-    def __init__(self, keys: Sequence[int], n: int, *, T_wi: Optional[np.ndarray], huber: float,
-                 loss: str, compress: bool, weight: float, dtype: torch.dtype, device: torch.device):
-        check_loss(loss, huber)
-        if n < 1:
-            raise ValueError("a dense factor needs at least one match")
-        self.k = float(huber)
-        self.loss = loss
-        self.compress = bool(compress)
-        self.weight = float(weight)
-        self.dtype = dtype
-        self.device = torch.device(device)
-        self.n = int(n)
-        self.T_wi = None if T_wi is None else np.asarray(T_wi, dtype=np.float64)
-        dim = COMPRESSED_DIM if self.compress else self.rows * self.n
-        super().__init__(gtsam.noiseModel.Unit.Create(dim), list(keys), self._evaluate)
+    @classmethod
+    def _from_model(cls, model: DenseResiduals) -> "DenseMatchFactor":
+        obj = cls.__new__(cls)
+        DenseMatchFactor.__init__(obj, model)
+        return obj
 
-    def residual(self, T_ij: torch.Tensor, jacobian: bool
-                 ) -> tuple[torch.Tensor, Optional[torch.Tensor], torch.Tensor]:
-        """Residuals (N, C), Jacobians (N, C, 7) or None, and sqrt-information (N, C)."""
-        raise NotImplementedError
+    def __getattr__(self, name: str):
+        if name == "model":
+            raise AttributeError(name)
+        return getattr(self.model, name)
 
+    @property
+    def weight(self) -> float:
+        return self.model.weight
+
+    @weight.setter
+    def weight(self, w: float) -> None:
+        self.model.weight = number("weight", w, nonnegative=True)
+
+    # ---- evaluation ------------------------------------------------------------------------
     def relative_pose(self, values: gtsam.Values) -> np.ndarray:
         """``T_ij = T_wi^-1 T_wj`` (4, 4) from the values (or the fixed anchor)."""
-        keys = self.keys()
-        if self.T_wi is None:
-            T_wi = from_gtsam(values.atSimilarity3(keys[0]))
-            T_wj = from_gtsam(values.atSimilarity3(keys[1]))
-        else:
-            T_wi = self.T_wi
-            T_wj = from_gtsam(values.atSimilarity3(keys[0]))
-        return inverse(T_wi) @ T_wj
+        return self.model.relative_pose(values)
+
+    def residual(self, T_ij: torch.Tensor, jacobian: bool):
+        """Residuals (N, C), Jacobians (N, C, 7) or None, and sqrt-information (N, C) at ``T_ij``."""
+        return self.model.torch_residual(torch.as_tensor(T_ij, dtype=self.model.dtype,
+                                                         device=self.model.device), jacobian)
 
     def whitened(self, values: gtsam.Values) -> torch.Tensor:
-        """Whitened residuals ``s e`` (N, C) at ``values`` (0 for excluded components)."""
-        e, _, s = self.residual(torch.as_tensor(self.relative_pose(values), dtype=self.dtype,
-                                                device=self.device), jacobian=False)
-        return s * e
+        """Whitened residuals ``s e`` (N, C) as a torch tensor (0 for excluded components)."""
+        return self.model.whitened(values)
+
+    def residuals(self, values: gtsam.Values) -> np.ndarray:
+        """Per-match whitened residuals ``sqrt(q) e / sigma`` (N, C) float64, before the robust loss
+        and the factor weight; 0 for excluded components (q = 0, or invalid projections)."""
+        return self.model.whitened(values).detach().cpu().double().numpy()
+
+    def chi2(self, values: gtsam.Values) -> tuple[float, int]:
+        """``(sum of squared whitened residuals, number of active components)`` at ``values``.
+
+        The statistic of a chi-square test on this factor's residuals with that many degrees of
+        freedom (before the robust loss). ``error()`` is the robust cost instead, and ``dim()`` the
+        number of rows GTSAM sees (8 when compressed).
+        """
+        r = self.residuals(values)
+        return float((r * r).sum()), int((r != 0).sum())
 
     def cost(self, values: gtsam.Values) -> float:
         """The robust cost ``weight * sum rho(s e)``; equals ``self.error(values)``."""
-        return float(self.weight * rho(self.whitened(values), self.k, self.loss).sum())
+        return self.model.cost(values)
 
-    def _evaluate(self, this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
-        T_ij = self.relative_pose(values)
-        T_t = torch.as_tensor(T_ij, dtype=self.dtype, device=self.device)
-        e, J, s = self.residual(T_t, jacobian=H is not None)
-        b = s * e
-        if H is None:
-            r = self.weight * rho(b, self.k, self.loss)
-            if self.compress:
-                out = np.zeros(COMPRESSED_DIM)
-                out[-1] = np.sqrt(2.0 * float(r.sum()))
-                return out
-            return (torch.sign(b) * torch.sqrt(2.0 * r)).reshape(-1).cpu().double().numpy()
-        w = self.weight * irls_weight(b, self.k, self.loss)
-        if self.compress:
-            A = torch.empty(b.shape + (8,), dtype=b.dtype, device=b.device)
-            torch.mul(J, s[..., None], out=A[..., :7])
-            A[..., 7] = b
-            A = A.reshape(-1, 8)
-            G = (A.T @ (A * w.reshape(-1, 1))).cpu().double().numpy()
-            R = gram_sqrt(G)
-            err, Hj = R[:, 7].copy(), R[:, :7]
+    # ---- GTSAM idioms ----------------------------------------------------------------------
+    def equals(self, other, tol: float = 1e-9) -> bool:
+        """Same class, keys, parameters and data (arrays within ``tol``)."""
+        if type(other) is not type(self):
+            return False
+        a, b = self.model, other.model
+        if (a.keys != b.keys or a.loss != b.loss or a.compress != b.compress or a.backend != b.backend
+                or a.dtype != b.dtype or a.device != b.device or a.n != b.n):
+            return False
+        for name in ("k", "weight"):
+            if abs(getattr(a, name) - getattr(b, name)) > tol:
+                return False
+        for name in ("sigmas", "T_wi") + tuple(a.params) + tuple(a.arrays):
+            x, y = getattr(a, name), getattr(b, name)
+            if (x is None) != (y is None):
+                return False
+            if x is not None and not (np.shape(x) == np.shape(y) and np.allclose(x, y, rtol=0, atol=tol)):
+                return False
+        return True
+
+    def __repr__(self) -> str:
+        return self._describe(gtsam.DefaultKeyFormatter)
+
+    __str__ = __repr__
+
+    def _describe(self, key_formatter) -> str:
+        m = self.model
+        active = int((m.sqrt_info > 0).any(axis=1).sum())
+        sig = ", ".join(f"{n}={s:g}" for n, s in zip(m.names, m.sigmas))
+        loss = "l2" if m.loss == "l2" else f"{m.loss}(k={m.k:g})"
+        keys = ", ".join(key_formatter(k) for k in m.keys)
+        anchor = "" if m.T_wi is None else ", anchored"
+        return (f"{type(self).__name__}(keys=[{keys}]{anchor}, matches={m.n} ({active} active), sigmas=[{sig}], "
+                f"loss={loss}, weight={m.weight:g}, rows={self.dim()} {'compressed' if m.compress else 'dense'})")
+
+    def print(self, s: str = "", keyFormatter=gtsam.DefaultKeyFormatter) -> None:
+        """Print like GTSAM's factors: ``s`` then the class, keys, matches, sigmas and loss."""
+        print(f"{s}{self._describe(keyFormatter)}")
+
+    def clone(self) -> "DenseMatchFactor":
+        """A new factor on the same data with its own parameters (``weight`` ...)."""
+        return type(self)._from_model(self.model.copy())
+
+    def rekey(self, new_keys) -> "DenseMatchFactor":
+        """A clone on other keys: a dict ``{old: new}`` (keys not in it are kept) or a key list."""
+        old = self.model.keys
+        if isinstance(new_keys, dict):
+            keys = [new_keys.get(k, k) for k in old]
         else:
-            sw = torch.sqrt(w) * s
-            err = (sw * e).reshape(-1).cpu().double().numpy()
-            Hj = (sw[..., None] * J).reshape(-1, 7).cpu().double().numpy()
-        if self.T_wi is None:
-            H[0] = -Hj @ adjoint(inverse(T_ij))
-            H[1] = np.ascontiguousarray(Hj)
-        else:
-            H[0] = np.ascontiguousarray(Hj)
-        return err
+            keys = list(new_keys)
+            if len(keys) != len(old):
+                raise ValueError(f"rekey: {len(keys)} keys given for a factor on {len(old)}")
+        return type(self)._from_model(self.model.copy([key("key", k) for k in keys]))
+
+    def __reduce__(self):
+        return (type(self)._from_model, (self.model,))
+
+    def __copy__(self) -> "DenseMatchFactor":
+        return self.clone()
+
+    def __deepcopy__(self, memo) -> "DenseMatchFactor":
+        return type(self)._from_model(copy.deepcopy(self.model, memo))

@@ -7,8 +7,60 @@ from typing import Optional
 import numpy as np
 import torch
 
-from factors.dense_factor import DenseMatchFactor, _to_tensor
+from factors import fast, inputs
+from factors.dense_factor import DenseMatchFactor, DenseResiduals
 from factors.kernels import pixel_logdepth_residual
+
+
+class PixelDepthResiduals(DenseResiduals):
+    """Points ``X_j``, matched pixels and log-depths of keyframe i, for :class:`PixelDepthFactor`."""
+
+    rows = 3
+    names = ("u", "v", "logz")
+    arrays = ("X_j", "uv_i", "logz_i", "sqrt_info")
+    params = ("K", "size", "border", "depth_eps")
+
+    def __init__(self, keys, T_wi, X_j, uv_i, logz_i, q, K, sigma_pixel, sigma_depth, huber, border, size,
+                 depth_eps, noise, loss, compress, weight, dtype, device, backend):
+        X_j = inputs.array("X_j", X_j, (-1, 3))
+        uv_i = inputs.array("uv_i", uv_i, (-1, 2))
+        logz_i = inputs.array("logz_i", logz_i, (-1,))
+        if not (len(X_j) == len(uv_i) == len(logz_i)):
+            raise ValueError(f"X_j {X_j.shape}, uv_i {uv_i.shape} and logz_i {logz_i.shape} must have the same "
+                             f"number of matches")
+        if len(X_j) < 1:
+            raise ValueError("a dense factor needs at least one match")
+        q = inputs.confidences(q, len(X_j))
+        used = q > 0
+        for name, a in (("X_j", X_j), ("uv_i", uv_i), ("logz_i", logz_i)):
+            inputs.finite_rows(name, a, used)
+        sigmas, loss, k = inputs.noise_and_loss(sigma_pixel, sigma_depth, ("sigma_pixel", "sigma_depth"), noise, loss, huber, self.rows,
+                                                self.names)
+        super().__init__(keys, T_wi, sigmas, loss, k, compress, weight, dtype, device, backend)
+        self.X_j = np.where(used[:, None], X_j, 1.0)
+        self.uv_i = np.where(used[:, None], uv_i, 0.0)
+        self.logz_i = np.where(used, logz_i, 0.0)
+        self.sqrt_info = np.sqrt(q)[:, None] / sigmas
+        self.K = inputs.intrinsics(K)
+        self.size = inputs.image_size(size)
+        self.border = inputs.number("border", border)
+        self.depth_eps = inputs.number("depth_eps", depth_eps)
+        self._cam: Optional[np.ndarray] = None
+
+    def torch_residual(self, T_ij, jacobian):
+        t = self.tensors()
+        e, J, valid = pixel_logdepth_residual(t["X_j"], t["uv_i"], t["logz_i"], T_ij, self.K, self.size,
+                                              self.border, self.depth_eps, jacobian)
+        return e, J, t["sqrt_info"] * valid[:, None]
+
+    def fast_system(self, M, Ad, jacobian):
+        if self._cam is None:
+            K, size = self.K, self.size
+            W, H = size if size is not None else (0, 0)
+            self._cam = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], W, H, self.border, self.depth_eps,
+                                  float(size is not None)])
+        return fast.pixel_system(self.X_j, self.uv_i, self.logz_i, self.sqrt_info, M, self._cam, Ad, self.k,
+                                 self.loss_code, self.weight, jacobian)
 
 
 class PixelDepthFactor(DenseMatchFactor):
@@ -25,65 +77,41 @@ class PixelDepthFactor(DenseMatchFactor):
     as in MASt3R-SLAM. The border test needs the image ``size``; without it only the depth test applies.
 
     Args:
-        key_i, key_j: pose keys; :class:`AnchoredPixelDepthFactor` fixes i.
+        key_i, key_j: integer pose keys; :class:`AnchoredPixelDepthFactor` fixes i.
         X_j: (N, 3) points of keyframe j in camera j.
         uv_i: (N, 2) matched pixels (u = column, v = row) of keyframe i.
         logz_i: (N,) log z-depth of keyframe i at those pixels.
-        q: (N,) match confidences (0 excludes a match).
-        K: (3, 3) intrinsics of keyframe i's image.
+        q: (N,) match confidences >= 0, a scalar, or None for 1 (0 excludes a match).
+        K: (3, 3) intrinsics of keyframe i's image, or a ``gtsam.Cal3_S2`` (zero skew).
+        sigma_pixel: pixel noise, or a ``gtsam.noiseModel`` of dimension 3 (optionally Robust);
+        sigma_depth: log-depth noise.
         size: (W, H) of keyframe i's image, for the border test.
+        noise, loss, compress, weight, dtype, device, backend: as :class:`factors.RayFactor`.
     """
 
-    rows = 3
-
-    def __init__(self, key_i: int, key_j: int, X_j, uv_i, logz_i, q, K, sigma_pixel: float = 1.0,
+    def __init__(self, key_i: int, key_j: int, X_j, uv_i, logz_i, q, K, sigma_pixel=1.0,
                  sigma_depth: float = 10.0, huber: float = 1.345, border: float = -10.0, *,
-                 size: Optional[tuple[int, int]] = None, depth_eps: float = 1e-6, loss: str = "huber",
+                 size: Optional[tuple[int, int]] = None, depth_eps: float = 1e-6, noise=None, loss=None,
                  compress: bool = True, weight: float = 1.0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str = "cpu"):
-        self._setup(X_j, uv_i, logz_i, q, K, sigma_pixel, sigma_depth, border, size, depth_eps,
-                    dtype, torch.device(device))
-        super().__init__([key_i, key_j], len(self.sqrt_info), T_wi=None, huber=huber, loss=loss,
-                         compress=compress, weight=weight, dtype=dtype, device=device)
-
-    def _setup(self, X_j, uv_i, logz_i, q, K, sigma_pixel, sigma_depth, border, size, depth_eps,
-               dtype, device) -> None:
-        X_j = _to_tensor(X_j, dtype, device).reshape(-1, 3)
-        uv_i = _to_tensor(uv_i, dtype, device).reshape(-1, 2)
-        logz_i = _to_tensor(logz_i, dtype, device).reshape(-1)
-        q = _to_tensor(q, dtype, device).reshape(-1)
-        if not (len(X_j) == len(uv_i) == len(logz_i) == len(q)):
-            raise ValueError(f"{type(self).__name__}: X_j {tuple(X_j.shape)}, uv_i {tuple(uv_i.shape)}, "
-                             f"logz_i {tuple(logz_i.shape)} and q {tuple(q.shape)} must have the same length")
-        if not (sigma_pixel > 0 and sigma_depth > 0):
-            raise ValueError(f"{type(self).__name__}: sigma_pixel and sigma_depth must be positive")
-        ok = (torch.isfinite(X_j).all(-1) & torch.isfinite(uv_i).all(-1) & torch.isfinite(logz_i)
-              & torch.isfinite(q) & (q > 0))
-        self.X_j = torch.where(ok[:, None], X_j, torch.ones_like(X_j))
-        self.uv_i = torch.where(ok[:, None], uv_i, torch.zeros_like(uv_i))
-        self.logz_i = torch.where(ok, logz_i, torch.zeros_like(logz_i))
-        self.K = _to_tensor(K, dtype, device).reshape(3, 3)
-        self.size = None if size is None else (int(size[0]), int(size[1]))
-        self.border = float(border)
-        self.depth_eps = float(depth_eps)
-        inv_sigma = torch.tensor([1 / sigma_pixel] * 2 + [1 / sigma_depth], dtype=dtype, device=device)
-        self.sqrt_info = torch.sqrt(torch.where(ok, q, torch.zeros_like(q)))[:, None] * inv_sigma
-
-    def residual(self, T_ij: torch.Tensor, jacobian: bool):
-        e, J, valid = pixel_logdepth_residual(self.X_j, self.uv_i, self.logz_i, T_ij, self.K, self.size,
-                                              self.border, self.depth_eps, jacobian)
-        return e, J, self.sqrt_info * valid[:, None]
+                 device: torch.device | str = "cpu", backend: str = "auto"):
+        keys = [inputs.key("key_i", key_i), inputs.key("key_j", key_j)]
+        if keys[0] == keys[1]:
+            raise ValueError(f"key_i and key_j must differ, got {key_i} twice")
+        super().__init__(PixelDepthResiduals(
+            keys, None, X_j, uv_i, logz_i, q, K, sigma_pixel, sigma_depth, huber, border, size, depth_eps, noise,
+            loss, compress, inputs.number("weight", weight, nonnegative=True), dtype, device, backend))
 
 
 class AnchoredPixelDepthFactor(PixelDepthFactor):
-    """:class:`PixelDepthFactor` with keyframe i fixed at the known pose ``T_wi``; one key, ``key_j``."""
+    """:class:`PixelDepthFactor` with keyframe i fixed at the known pose ``T_wi`` (array,
+    ``gtsam.Similarity3`` or ``gtsam.Pose3``); one key, ``key_j``."""
 
-    def __init__(self, key_j: int, T_wi: np.ndarray, X_j, uv_i, logz_i, q, K, sigma_pixel: float = 1.0,
+    def __init__(self, key_j: int, T_wi, X_j, uv_i, logz_i, q, K, sigma_pixel=1.0,
                  sigma_depth: float = 10.0, huber: float = 1.345, border: float = -10.0, *,
-                 size: Optional[tuple[int, int]] = None, depth_eps: float = 1e-6, loss: str = "huber",
+                 size: Optional[tuple[int, int]] = None, depth_eps: float = 1e-6, noise=None, loss=None,
                  compress: bool = True, weight: float = 1.0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str = "cpu"):
-        self._setup(X_j, uv_i, logz_i, q, K, sigma_pixel, sigma_depth, border, size, depth_eps,
-                    dtype, torch.device(device))
-        DenseMatchFactor.__init__(self, [key_j], len(self.sqrt_info), T_wi=T_wi, huber=huber, loss=loss,
-                                  compress=compress, weight=weight, dtype=dtype, device=device)
+                 device: torch.device | str = "cpu", backend: str = "auto"):
+        DenseMatchFactor.__init__(self, PixelDepthResiduals(
+            [inputs.key("key_j", key_j)], inputs.pose("T_wi", T_wi), X_j, uv_i, logz_i, q, K, sigma_pixel,
+            sigma_depth, huber, border, size, depth_eps, noise, loss, compress,
+            inputs.number("weight", weight, nonnegative=True), dtype, device, backend))

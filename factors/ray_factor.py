@@ -2,11 +2,59 @@
 
 from __future__ import annotations
 
+from typing import Optional
+
 import numpy as np
 import torch
 
-from factors.dense_factor import DenseMatchFactor, _to_tensor
+from factors import fast, inputs
+from factors.dense_factor import DenseMatchFactor, DenseResiduals
 from factors.kernels import ray_dist_residual
+
+
+class RayResiduals(DenseResiduals):
+    """Matches ``X_i <-> X_j`` and their sqrt-information, for :class:`RayFactor`."""
+
+    rows = 4
+    names = ("ray", "ray", "ray", "dist")
+    arrays = ("X_i", "X_j", "sqrt_info")
+
+    def __init__(self, keys, T_wi, X_i, X_j, q, sigma_ray, sigma_dist, huber, noise, loss, compress, weight,
+                 dtype, device, backend):
+        X_i = inputs.array("X_i", X_i, (-1, 3))
+        X_j = inputs.array("X_j", X_j, (-1, 3))
+        if len(X_i) != len(X_j):
+            raise ValueError(f"X_i {X_i.shape} and X_j {X_j.shape} must have the same number of matches")
+        if len(X_i) < 1:
+            raise ValueError("a dense factor needs at least one match")
+        q = inputs.confidences(q, len(X_i))
+        used = q > 0
+        inputs.finite_rows("X_i", X_i, used)
+        inputs.finite_rows("X_j", X_j, used)
+        sigmas, loss, k = inputs.noise_and_loss(sigma_ray, sigma_dist, ("sigma_ray", "sigma_dist"), noise, loss, huber, self.rows,
+                                                self.names)
+        super().__init__(keys, T_wi, sigmas, loss, k, compress, weight, dtype, device, backend)
+        self.X_i = np.where(used[:, None], X_i, 1.0)
+        self.X_j = np.where(used[:, None], X_j, 1.0)
+        self.sqrt_info = np.sqrt(q)[:, None] / sigmas
+        self._unit_i: Optional[tuple[np.ndarray, np.ndarray]] = None
+
+    def __getstate__(self) -> dict:
+        state = super().__getstate__()
+        state["_unit_i"] = None
+        return state
+
+    def torch_residual(self, T_ij, jacobian):
+        t = self.tensors()
+        e, J = ray_dist_residual(t["X_i"], t["X_j"], T_ij, jacobian)
+        return e, J, t["sqrt_info"]
+
+    def fast_system(self, M, Ad, jacobian):
+        if self._unit_i is None:
+            d = np.maximum(np.linalg.norm(self.X_i, axis=1), 1e-12)
+            self._unit_i = (np.ascontiguousarray(self.X_i / d[:, None]), d)
+        Xu, d = self._unit_i
+        return fast.ray_system(Xu, d, self.X_j, self.sqrt_info, M, Ad, self.k, self.loss_code, self.weight, jacobian)
 
 
 class RayFactor(DenseMatchFactor):
@@ -23,60 +71,45 @@ class RayFactor(DenseMatchFactor):
     corrected by loop edges (and the gauge fixes the first keyframe's scale).
 
     Args:
-        key_i, key_j: the two pose keys (the anchor form :class:`AnchoredRayFactor` fixes i).
+        key_i, key_j: the two integer pose keys (the anchor form :class:`AnchoredRayFactor` fixes i).
         X_i: (N, 3) points of keyframe i in camera i, matched row by row to
         X_j: (N, 3) points of keyframe j in camera j.
-        q: (N,) match confidences (0 excludes a match).
-        sigma_ray: ray noise (unit-vector units); sigma_dist: distance noise (metres or prior units).
-        huber: robust threshold in sigmas (also the Cauchy scale with ``loss="cauchy"``).
-        loss: ``"huber"`` (default), ``"cauchy"`` (redescending, for gross outliers) or ``"l2"``.
+        q: (N,) match confidences >= 0, a scalar, or None for 1 (0 excludes a match; the points of
+            an excluded match may be non-finite, any other non-finite value is an error).
+        sigma_ray: ray noise (unit-vector units), or a ``gtsam.noiseModel`` of dimension 4
+            (Diagonal/Isotropic, optionally Robust) giving the per-row sigmas (and loss);
+        sigma_dist: distance noise (metres or prior units).
+        huber: robust threshold in sigmas for a named loss.
+        noise: a ``gtsam.noiseModel`` in place of ``sigma_ray``/``sigma_dist`` (keyword form).
+        loss: ``"huber"`` (default, threshold ``huber``), ``"cauchy"``, ``"tukey"``, ``"geman_mcclure"``,
+            ``"l2"``, or a ``gtsam.noiseModel.mEstimator`` (Huber, Cauchy, Tukey, GemanMcClure).
         compress: return the 8-row compressed system (default) instead of 4N rows.
-        weight: factor-level multiplier of cost and information.
-        dtype, device: torch dtype and device of the residual computation.
+        weight: factor-level multiplier (>= 0) of cost and information.
+        dtype, device: torch dtype and device of the torch kernels.
+        backend: ``"auto"`` (compiled kernels on CPU when numba is installed, else torch),
+            ``"fast"`` or ``"torch"``.
     """
 
-    rows = 4
-
-    def __init__(self, key_i: int, key_j: int, X_i, X_j, q, sigma_ray: float = 0.003,
-                 sigma_dist: float = 10.0, huber: float = 1.345, *, loss: str = "huber",
-                 compress: bool = True, weight: float = 1.0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str = "cpu"):
-        self._setup(X_i, X_j, q, sigma_ray, sigma_dist, dtype, torch.device(device))
-        super().__init__([key_i, key_j], len(self.sqrt_info), T_wi=None, huber=huber, loss=loss,
-                         compress=compress, weight=weight, dtype=dtype, device=device)
-
-    def _setup(self, X_i, X_j, q, sigma_ray: float, sigma_dist: float, dtype: torch.dtype,
-               device: torch.device) -> None:
-        """Store the matches and their sqrt-information; non-finite or q <= 0 matches get zero weight."""
-        X_i = _to_tensor(X_i, dtype, device).reshape(-1, 3)
-        X_j = _to_tensor(X_j, dtype, device).reshape(-1, 3)
-        q = _to_tensor(q, dtype, device).reshape(-1)
-        if not (len(X_i) == len(X_j) == len(q)):
-            raise ValueError(f"{type(self).__name__}: X_i {tuple(X_i.shape)}, X_j {tuple(X_j.shape)} and "
-                             f"q {tuple(q.shape)} must have the same number of matches")
-        if not (sigma_ray > 0 and sigma_dist > 0):
-            raise ValueError(f"{type(self).__name__}: sigma_ray and sigma_dist must be positive")
-        ok = torch.isfinite(X_i).all(-1) & torch.isfinite(X_j).all(-1) & torch.isfinite(q) & (q > 0)
-        self.X_i = torch.where(ok[:, None], X_i, torch.ones_like(X_i))
-        self.X_j = torch.where(ok[:, None], X_j, torch.ones_like(X_j))
-        inv_sigma = torch.tensor([1 / sigma_ray] * 3 + [1 / sigma_dist], dtype=dtype, device=device)
-        self.sqrt_info = torch.sqrt(torch.where(ok, q, torch.zeros_like(q)))[:, None] * inv_sigma
-
-    def residual(self, T_ij: torch.Tensor, jacobian: bool):
-        e, J = ray_dist_residual(self.X_i, self.X_j, T_ij, jacobian)
-        return e, J, self.sqrt_info
+    def __init__(self, key_i: int, key_j: int, X_i, X_j, q=None, sigma_ray=0.003, sigma_dist: float = 10.0,
+                 huber: float = 1.345, *, noise=None, loss=None, compress: bool = True, weight: float = 1.0,
+                 dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu", backend: str = "auto"):
+        keys = [inputs.key("key_i", key_i), inputs.key("key_j", key_j)]
+        if keys[0] == keys[1]:
+            raise ValueError(f"key_i and key_j must differ, got {key_i} twice")
+        super().__init__(RayResiduals(keys, None, X_i, X_j, q, sigma_ray, sigma_dist, huber, noise, loss, compress,
+                                      inputs.number("weight", weight, nonnegative=True), dtype, device, backend))
 
 
 class AnchoredRayFactor(RayFactor):
     """:class:`RayFactor` with keyframe i fixed at the known pose ``T_wi``; one key, ``key_j``.
 
-    For single-pose problems (tracking a frame j against a fixed keyframe i) and fixed anchors.
+    ``T_wi`` is a (4, 4) camera-to-world Sim(3), a ``gtsam.Similarity3`` or a ``gtsam.Pose3``. For
+    single-pose problems (tracking a frame j against a fixed keyframe i) and fixed anchors.
     """
 
-    def __init__(self, key_j: int, T_wi: np.ndarray, X_i, X_j, q, sigma_ray: float = 0.003,
-                 sigma_dist: float = 10.0, huber: float = 1.345, *, loss: str = "huber",
-                 compress: bool = True, weight: float = 1.0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str = "cpu"):
-        self._setup(X_i, X_j, q, sigma_ray, sigma_dist, dtype, torch.device(device))
-        DenseMatchFactor.__init__(self, [key_j], len(self.sqrt_info), T_wi=T_wi, huber=huber, loss=loss,
-                                  compress=compress, weight=weight, dtype=dtype, device=device)
+    def __init__(self, key_j: int, T_wi, X_i, X_j, q=None, sigma_ray=0.003, sigma_dist: float = 10.0,
+                 huber: float = 1.345, *, noise=None, loss=None, compress: bool = True, weight: float = 1.0,
+                 dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu", backend: str = "auto"):
+        DenseMatchFactor.__init__(self, RayResiduals([inputs.key("key_j", key_j)], inputs.pose("T_wi", T_wi), X_i, X_j, q,
+                                      sigma_ray, sigma_dist, huber, noise, loss, compress,
+                                      inputs.number("weight", weight, nonnegative=True), dtype, device, backend))

@@ -147,8 +147,23 @@ def retract(T: np.ndarray, xi: np.ndarray) -> np.ndarray:
 
 
 def adjoint(T: np.ndarray) -> np.ndarray:
-    """(7, 7) adjoint in GTSAM's tangent order: ``T Exp(xi) T^-1 = Exp(Ad_T xi)``."""
-    return np.asarray(to_gtsam(T).AdjointMap())
+    """(7, 7) adjoint in GTSAM's tangent order: ``T Exp(xi) T^-1 = Exp(Ad_T xi)``.
+
+    Closed form (no SVD): with ``T = [[s R, t], [0, 1]]`` the blocks are
+    ``[[R, 0, 0], [[t]x R, s R, -t], [0, 0, 1]]`` (GTSAM's ``Similarity3.AdjointMap`` with
+    ``t = s t_g``).
+    """
+    T = np.asarray(T, dtype=np.float64)
+    sR, t = T[:3, :3], T[:3, 3]
+    R = sR / np.cbrt(np.linalg.det(sR))
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    Ad = np.zeros((7, 7))
+    Ad[:3, :3] = R
+    Ad[3:6, :3] = tx @ R
+    Ad[3:6, 3:6] = sR
+    Ad[3:6, 6] = -t
+    Ad[6, 6] = 1.0
+    return Ad
 
 
 def to_tum(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

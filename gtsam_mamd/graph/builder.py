@@ -58,7 +58,8 @@ def _directed_factor(key_t: int, key_s: int, kf_t: Keyframe, kf_s: Keyframe, idx
     X_t = X_t_map.reshape(-1, 3)[m]
     X_s = X_s_map.reshape(-1, 3)[k]
     ok = (valid_s[k] & (kf_t.pointmap.C_mean.reshape(-1)[m] > cfg.C_conf)
-          & (kf_s.pointmap.C_mean.reshape(-1)[k] > cfg.C_conf))
+          & (kf_s.pointmap.C_mean.reshape(-1)[k] > cfg.C_conf)
+          & torch.isfinite(X_t).all(-1) & torch.isfinite(X_s).all(-1) & torch.isfinite(Q_s[k]) & (Q_s[k] > 0))
     if use_calib:
         ok &= (X_t[:, 2] > cfg.depth_eps) & (X_s[:, 2] > cfg.depth_eps)
     if int(ok.sum()) < MIN_FACTOR_MATCHES:

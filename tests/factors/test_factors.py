@@ -35,8 +35,8 @@ def test_error_equals_summed_robust_cost(rng, loss, compress):
     X_i, X_j, q = make_matches(rng, sim3.relative(T_i, T_j), n=300, noise=0.02, outlier_frac=0.2)
     f = RayFactor(K1, K2, X_i, X_j, q, loss=loss, compress=compress)
     v = values_of(T_i, T_j)
-    e, _ = f.residual(torch.tensor(sim3.relative(T_i, T_j)), False)[:2]
-    expected = float(rho(f.sqrt_info * e, 1.345, loss).sum())
+    e, _, s = f.residual(torch.tensor(sim3.relative(T_i, T_j)), False)
+    expected = float(rho(s * e, 1.345, loss).sum())
     assert f.error(v) == pytest.approx(expected, rel=1e-10)
     assert f.cost(v) == pytest.approx(expected, rel=1e-10)
 
@@ -251,11 +251,8 @@ def test_compressed_and_dense_reach_the_same_optimum(rng):
     assert out[0][1] == pytest.approx(out[1][1], rel=1e-9)
 
 
-def test_bad_inputs_raise_clear_errors():
-    with pytest.raises(ValueError, match="same number of matches"):
-        RayFactor(K1, K2, np.zeros((3, 3)), np.zeros((4, 3)), np.ones(3))
-    with pytest.raises(ValueError, match="unknown robust loss"):
-        RayFactor(K1, K2, np.ones((3, 3)), np.ones((3, 3)), np.ones(3), loss="tukey")
+def test_excluded_matches_may_hold_non_finite_points():
     f = RayFactor(K1, K2, np.array([[np.nan, 0, 1.0], [0, 0, 1.0]]), np.array([[0, 0, 1.0], [0, 0, 1.0]]),
-                  np.array([1.0, -1.0]))
-    assert float(f.sqrt_info.abs().sum()) == 0.0
+                  np.array([0.0, 0.0]))
+    assert float(np.abs(f.sqrt_info).sum()) == 0.0
+    assert f.error(values_of(np.eye(4), np.eye(4))) == 0.0

@@ -1,0 +1,161 @@
+"""Strict conversion of the dense factors' arguments, with errors that name the argument.
+
+Accepted forms follow GTSAM: keys are integers (``gtsam.symbol`` gives them), noise is a number
+or a ``gtsam.noiseModel`` (Diagonal, Isotropic, Unit, or Robust around one of them), robust losses
+are names or ``gtsam.noiseModel.mEstimator`` objects, poses are (4, 4) camera-to-world Sim(3)
+arrays, ``gtsam.Similarity3`` or ``gtsam.Pose3``, and intrinsics are (3, 3) arrays or
+``gtsam.Cal3_S2``. Array data may be numpy arrays, torch tensors (any device) or nested lists.
+"""
+
+from __future__ import annotations
+
+from numbers import Integral, Real
+from typing import Optional
+
+import gtsam
+import numpy as np
+import torch
+
+from factors.robust import check_loss, from_mestimator
+from factors.sim3 import from_gtsam
+
+_MEstimatorBase = gtsam.noiseModel.mEstimator.Base
+
+
+def key(name: str, k) -> int:
+    """A GTSAM key: a non-negative integer below 2^64 (not a bool)."""
+    if isinstance(k, bool) or not isinstance(k, Integral) or not 0 <= int(k) < 2 ** 64:
+        raise TypeError(f"{name} must be an integer GTSAM key (e.g. gtsam.symbol('x', 1)), got {k!r}")
+    return int(k)
+
+
+def number(name: str, x, positive: bool = False, nonnegative: bool = False) -> float:
+    """A finite real scalar."""
+    if isinstance(x, bool) or not isinstance(x, (Real, np.floating, np.integer)):
+        raise TypeError(f"{name} must be a number, got {type(x).__name__}")
+    x = float(x)
+    if not np.isfinite(x) or (positive and not x > 0) or (nonnegative and not x >= 0):
+        need = "positive" if positive else "non-negative" if nonnegative else "finite"
+        raise ValueError(f"{name} must be {need} and finite, got {x}")
+    return x
+
+
+def array(name: str, x, shape: tuple) -> np.ndarray:
+    """A float64 copy of real array data of ``shape`` (``-1`` matches any length)."""
+    if isinstance(x, torch.Tensor):
+        if x.is_complex() or x.dtype == torch.bool:
+            raise TypeError(f"{name} must be a real float tensor, got dtype {x.dtype}")
+        x = x.detach().cpu().numpy()
+    a = np.asarray(x)
+    if a.dtype == object or a.dtype.kind not in "fiu":
+        raise TypeError(f"{name} must hold real numbers, got dtype {a.dtype}")
+    want = "(" + ", ".join("N" if s == -1 else str(s) for s in shape) + ")"
+    if a.ndim != len(shape) or any(s != -1 and a.shape[d] != s for d, s in enumerate(shape)):
+        hint = ""
+        if a.ndim == 2 and len(shape) == 2 and a.shape[0] == shape[1] and a.shape[1] != shape[1]:
+            hint = f" (it looks transposed: pass {name}.T)"
+        raise ValueError(f"{name} must have shape {want}, got {tuple(a.shape)}{hint}")
+    return np.array(a, dtype=np.float64, order="C")
+
+
+def finite_rows(name: str, a: np.ndarray, used: np.ndarray) -> None:
+    """Raise if a row that is used (``q > 0``) holds a non-finite value."""
+    bad = ~np.isfinite(a.reshape(len(a), -1)).all(axis=1) & used
+    if bad.any():
+        idx = np.flatnonzero(bad)
+        raise ValueError(f"{name} has {len(idx)} non-finite rows (first: row {idx[0]}); give those matches "
+                         f"q = 0 to exclude them, or drop them")
+
+
+def confidences(q, n: int) -> np.ndarray:
+    """Per-match confidences (N,): None gives 1, a scalar is broadcast; finite and >= 0."""
+    if q is None:
+        return np.ones(n)
+    if isinstance(q, (Real, np.floating, np.integer)) and not isinstance(q, bool):
+        q = np.full(n, number("q", q, nonnegative=True))
+    q = array("q", q, (-1,))
+    if len(q) != n:
+        raise ValueError(f"q has {len(q)} values for {n} matches")
+    if not np.isfinite(q).all():
+        raise ValueError(f"q has {int((~np.isfinite(q)).sum())} non-finite values")
+    if (q < 0).any():
+        raise ValueError(f"q must be >= 0 (0 excludes a match), got a minimum of {q.min()}")
+    return q
+
+
+def noise_and_loss(first, second, numeric: tuple[str, str], noise, loss, huber, rows: int,
+                   names: tuple[str, ...]) -> tuple[np.ndarray, str, float]:
+    """Per-row sigmas (rows,), loss name and threshold from numbers or a ``gtsam.noiseModel``.
+
+    ``first``/``second`` are the numeric sigmas named ``numeric`` (first for all rows but the last,
+    second for the last), or ``first`` is a GTSAM noise model; ``noise`` a GTSAM noise model of
+    dimension ``rows`` given by keyword instead. Either may be Robust (its mEstimator then gives
+    the loss). ``loss`` is a name, an mEstimator or None (Huber with threshold ``huber``).
+    """
+    if noise is None and isinstance(first, gtsam.noiseModel.Base):
+        noise = first
+    sigmas = None if noise is not None else [number(numeric[0], first, positive=True)] * (rows - 1) + [
+        number(numeric[1], second, positive=True)]
+    if isinstance(noise, gtsam.noiseModel.Robust):
+        if loss is not None:
+            raise ValueError("give the robust loss once: either a Robust noise model or loss=")
+        loss, noise = noise.robust(), noise.noise()
+    if noise is not None:
+        if not isinstance(noise, gtsam.noiseModel.Diagonal) or isinstance(noise, gtsam.noiseModel.Constrained):
+            raise TypeError(f"noise must be a gtsam.noiseModel Diagonal, Isotropic or Unit (optionally "
+                            f"Robust) of dimension {rows}, got {type(noise).__name__}")
+        if noise.dim() != rows:
+            raise ValueError(f"noise has dimension {noise.dim()}; this factor has {rows} rows per match "
+                             f"({', '.join(names)})")
+        sig = np.asarray(noise.sigmas(), dtype=np.float64)
+    else:
+        sig = np.asarray(sigmas, dtype=np.float64)
+    if not (np.isfinite(sig).all() and (sig > 0).all()):
+        raise ValueError(f"sigmas ({', '.join(names)}) must be positive and finite, got {sig}")
+    if isinstance(loss, _MEstimatorBase):
+        name, k = from_mestimator(loss)
+    elif loss is None:
+        name, k = "huber", number("huber", huber, positive=True)
+    elif isinstance(loss, str):
+        name, k = loss, float(huber) if isinstance(huber, (Real, np.floating)) else huber
+        check_loss(name, k)
+    else:
+        raise TypeError(f"loss must be a name or a gtsam.noiseModel.mEstimator, got {type(loss).__name__}")
+    return sig, name, float(k)
+
+
+def pose(name: str, T) -> np.ndarray:
+    """A (4, 4) camera-to-world Sim(3) from an array, ``gtsam.Similarity3`` or ``gtsam.Pose3``."""
+    if isinstance(T, gtsam.Similarity3):
+        return from_gtsam(T)
+    if isinstance(T, gtsam.Pose3):
+        return np.asarray(T.matrix(), dtype=np.float64)
+    T = array(name, T, (4, 4))
+    if not np.isfinite(T).all() or not np.allclose(T[3], [0, 0, 0, 1]) or not np.linalg.det(T[:3, :3]) > 0:
+        raise ValueError(f"{name} must be a finite Sim(3) [[s R, t], [0, 1]] with s > 0")
+    return T
+
+
+def intrinsics(K) -> np.ndarray:
+    """(3, 3) pinhole intrinsics from an array or ``gtsam.Cal3_S2`` (zero skew)."""
+    if isinstance(K, gtsam.Cal3_S2):
+        K = K.K()
+    K = array("K", K, (3, 3))
+    if not np.isfinite(K).all() or not (K[0, 0] > 0 and K[1, 1] > 0) or not np.allclose(K[2], [0, 0, 1]):
+        raise ValueError(f"K must be finite pinhole intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K}")
+    if K[0, 1] != 0 or K[1, 0] != 0:
+        raise ValueError(f"K must have zero skew, got K[0, 1] = {K[0, 1]}")
+    return K
+
+
+def image_size(size) -> Optional[tuple[int, int]]:
+    """(W, H) positive integers, or None."""
+    if size is None:
+        return None
+    try:
+        W, H = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise TypeError(f"size must be (W, H), got {size!r}") from None
+    if W < 1 or H < 1:
+        raise ValueError(f"size must be positive, got {(W, H)}")
+    return W, H

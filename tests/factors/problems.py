@@ -33,3 +33,18 @@ def make_matches(rng, T_ij, n=2000, noise=1e-3, outlier_frac=0.0):
         X_i[bad] = X_i[rng.permutation(bad)]
     q = rng.uniform(1.5, 3.0, n)
     return X_i, X_j, q
+
+
+def ring_poses(n: int, radius: float = 2.0) -> list[np.ndarray]:
+    """n camera-to-world poses on a circle in the xy-plane, turning about z."""
+    out = []
+    for k in range(n):
+        a = 2 * np.pi * k / n
+        out.append(sim3.make(gtsam.Rot3.Ypr(a, 0.0, 0.0).matrix(), [radius * np.cos(a), radius * np.sin(a), 0.0]))
+    return out
+
+
+def pose_errors(est: gtsam.Values, poses) -> np.ndarray:
+    """Per-key norm of the tangent error ``Log(T_true^-1 T_est)`` (keys 0..n-1)."""
+    return np.array([np.linalg.norm(sim3.log(sim3.inverse(T) @ sim3.from_gtsam(est.atSimilarity3(k))))
+                     for k, T in enumerate(poses)])

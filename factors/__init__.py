@@ -6,6 +6,7 @@ convention (camera-to-world ``p_w = s R p_c + t``) and how it maps to ``gtsam.Si
 
 from factors.align import ransac_umeyama, umeyama
 from factors.dense_factor import DenseMatchFactor
+from factors.gnc import GncOptimizer, GncParams
 from factors.kernels import normal_equations, pixel_logdepth_residual, ray_dist_residual, robust_cost
 from factors.pixel_depth_factor import AnchoredPixelDepthFactor, PixelDepthFactor
 from factors.ray_factor import AnchoredRayFactor, RayFactor
@@ -13,6 +14,7 @@ from factors.sim3 import act, from_gtsam, inverse, psi, relative, to_gtsam
 
 __all__ = [
     "RayFactor", "AnchoredRayFactor", "PixelDepthFactor", "AnchoredPixelDepthFactor", "DenseMatchFactor",
+    "GncOptimizer", "GncParams",
     "ray_dist_residual", "pixel_logdepth_residual", "normal_equations", "robust_cost",
     "act", "inverse", "relative", "psi", "to_gtsam", "from_gtsam", "umeyama", "ransac_umeyama",
 ]

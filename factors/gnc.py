@@ -9,11 +9,19 @@ Non-Convexity for Robust Spatial Perception", RA-L 2020, as in GTSAM's ``GncOpti
 the factors' weights: our dense factors are re-weighted through :meth:`DenseMatchFactor.clone` and
 their ``weight``, GTSAM's own factors through ``cloneWithNewNoiseModel``.
 
-One difference matters for dense factors: GTSAM sets each inlier threshold from the factor's
-``dim()``, which is 8 for a compressed dense factor whatever its number of residuals. Here the
-threshold of a dense factor uses its number of active residual components (``chi2()[1]`` at the
-initial values), so ``0.5 * chi2inv(alpha, dof)`` is the largest cost an inlier edge has with
-probability alpha.
+Two differences matter for dense factors, whose error sums thousands of per-match residuals:
+
+- GTSAM sets each inlier threshold from the factor's ``dim()``, which is 8 for a compressed dense
+  factor whatever its number of residuals. Here a dense factor's threshold uses its number of
+  active residual components ``m`` (``chi2()[1]`` at the initial values): ``0.5 chi2inv(alpha, m)``.
+- GNC's residual of a factor is its error. A true dense edge still holds a few wrong matches (its
+  own robust loss handles them), and their cost alone would exceed any chi-square threshold. So
+  the residual of a dense factor is its robust-scale chi-square,
+  ``u2 = 0.5 m median(x^2) / 0.4549`` over its whitened components x (0.4549 is the median of
+  a chi-square with one degree of freedom): the same as ``0.5 chi2`` for Gaussian residuals, and
+  unaffected by up to half of its matches being wrong. A false loop closure has most of its
+  components far out and is rejected. Both use the factor's sigmas: if they understate the real
+  noise, set the thresholds with :meth:`GncOptimizer.setInlierCostThresholds`.
 """
 
 from __future__ import annotations
@@ -28,6 +36,8 @@ import numpy as np
 from factors.dense_factor import DenseMatchFactor
 
 BaseParams = Union[gtsam.LevenbergMarquardtParams, gtsam.GaussNewtonParams]
+#: Median of a chi-square variable with one degree of freedom.
+CHI2_1_MEDIAN = 0.45493642311957283
 
 
 def chi2inv(alpha: float, dof: int) -> float:
@@ -160,7 +170,16 @@ class GncOptimizer:
         return gtsam.LevenbergMarquardtOptimizer(graph, self.initial, p).optimize()
 
     def _errors(self, values: gtsam.Values) -> np.ndarray:
-        return np.array([f.error(values) for f in self._factors])
+        """GNC's residual ``u2`` of each factor: its error, or a dense factor's robust-scale chi-square."""
+        out = []
+        for f in self._factors:
+            if isinstance(f, DenseMatchFactor):
+                x2 = f.residuals(values) ** 2
+                x2 = x2[x2 > 0]
+                out.append(0.5 * len(x2) * float(np.median(x2)) / CHI2_1_MEDIAN if len(x2) else 0.0)
+            else:
+                out.append(f.error(values))
+        return np.array(out)
 
     def _init_mu(self) -> float:
         r, c = self._errors(self.initial), self.barcSq

@@ -4,13 +4,13 @@ Standalone: depends on gtsam, numpy and torch only. See :mod:`factors.sim3` for 
 convention (camera-to-world ``p_w = s R p_c + t``) and how it maps to ``gtsam.Similarity3``.
 """
 
-from factors.align import ransac_umeyama, umeyama
-from factors.dense_factor import DenseMatchFactor
-from factors.gnc import GncOptimizer, GncParams
-from factors.kernels import normal_equations, pixel_logdepth_residual, ray_dist_residual, robust_cost
-from factors.pixel_depth_factor import AnchoredPixelDepthFactor, PixelDepthFactor
-from factors.ray_factor import AnchoredRayFactor, RayFactor
-from factors.sim3 import act, from_gtsam, inverse, psi, relative, to_gtsam
+from .align import ransac_umeyama, umeyama
+from .dense_factor import DenseMatchFactor
+from .gnc import GncOptimizer, GncParams
+from .kernels import normal_equations, pixel_logdepth_residual, ray_dist_residual, robust_cost
+from .pixel_depth_factor import AnchoredPixelDepthFactor, PixelDepthFactor
+from .ray_factor import AnchoredRayFactor, RayFactor
+from .sim3 import act, from_gtsam, inverse, psi, relative, to_gtsam
 
 __all__ = [
     "RayFactor", "AnchoredRayFactor", "PixelDepthFactor", "AnchoredPixelDepthFactor", "DenseMatchFactor",

@@ -7,7 +7,7 @@ from typing import Optional
 
 import numpy as np
 
-from factors.sim3 import act, make
+from .sim3 import act, make
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True,

@@ -34,11 +34,11 @@ import gtsam
 import numpy as np
 import torch
 
-from factors import fast
-from factors.kernels import normal_equations
-from factors.robust import LOSS_CODES, irls_weight, rho
-from factors.inputs import key, number
-from factors.sim3 import inverse, to_gtsam
+from . import fast
+from .kernels import normal_equations
+from .robust import LOSS_CODES, irls_weight, rho
+from .inputs import key, number
+from .sim3 import inverse, to_gtsam
 
 #: Rows of a compressed factor: 7 pose directions plus the residual norm.
 COMPRESSED_DIM = 8

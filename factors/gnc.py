@@ -33,7 +33,7 @@ from typing import Sequence, Union
 import gtsam
 import numpy as np
 
-from factors.dense_factor import DenseMatchFactor
+from .dense_factor import DenseMatchFactor
 
 BaseParams = Union[gtsam.LevenbergMarquardtParams, gtsam.GaussNewtonParams]
 #: Median of a chi-square variable with one degree of freedom.

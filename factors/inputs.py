@@ -16,8 +16,8 @@ import gtsam
 import numpy as np
 import torch
 
-from factors.robust import check_loss, from_mestimator
-from factors.sim3 import from_gtsam
+from .robust import check_loss, from_mestimator
+from .sim3 import from_gtsam
 
 _MEstimatorBase = gtsam.noiseModel.mEstimator.Base
 

@@ -17,7 +17,7 @@ from typing import Optional
 
 import torch
 
-from factors.robust import irls_weight, rho
+from .robust import irls_weight, rho
 
 
 def _as_pose(T: torch.Tensor, like: torch.Tensor) -> torch.Tensor:

@@ -7,9 +7,9 @@ from typing import Optional
 import numpy as np
 import torch
 
-from factors import fast, inputs
-from factors.dense_factor import DenseMatchFactor, DenseResiduals
-from factors.kernels import pixel_logdepth_residual
+from . import fast, inputs
+from .dense_factor import DenseMatchFactor, DenseResiduals
+from .kernels import pixel_logdepth_residual
 
 
 class PixelDepthResiduals(DenseResiduals):

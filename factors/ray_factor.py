@@ -7,9 +7,9 @@ from typing import Optional
 import numpy as np
 import torch
 
-from factors import fast, inputs
-from factors.dense_factor import DenseMatchFactor, DenseResiduals
-from factors.kernels import ray_dist_residual
+from . import fast, inputs
+from .dense_factor import DenseMatchFactor, DenseResiduals
+from .kernels import ray_dist_residual
 
 
 class RayResiduals(DenseResiduals):

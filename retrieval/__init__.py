@@ -5,8 +5,8 @@
 saves to / loads from a directory. This package depends only on numpy and faiss.
 """
 
-from retrieval.descriptors import unpack_binary
-from retrieval.errors import IndexFileError
-from retrieval.index import Hit, KeyframeIndex
+from .descriptors import unpack_binary
+from .errors import IndexFileError
+from .index import Hit, KeyframeIndex
 
 __all__ = ["Hit", "IndexFileError", "KeyframeIndex", "unpack_binary"]

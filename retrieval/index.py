@@ -28,9 +28,9 @@ from typing import Any, Iterable, Optional, Union
 import faiss
 import numpy as np
 
-from retrieval import descriptors as desc
-from retrieval import ids, scoring, storage
-from retrieval.errors import IndexFileError
+from . import descriptors as desc
+from . import ids, scoring, storage
+from .errors import IndexFileError
 
 
 @dataclass(frozen=True)

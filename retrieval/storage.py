@@ -20,7 +20,7 @@ from typing import Any
 import faiss
 import numpy as np
 
-from retrieval.errors import IndexFileError
+from .errors import IndexFileError
 
 META = "meta.json"
 ARRAYS = "arrays.npz"

@@ -1,4 +1,4 @@
-"""GTSAM's optimisers on ray factors: GNC against false loop closures, and iSAM2."""
+"""GTSAM's optimisers on ray factors: GNC against false loop closures (iSAM2: tests/examples)."""
 
 import gtsam
 import numpy as np
@@ -80,44 +80,3 @@ def test_gnc_params_known_inliers_and_thresholds(loop_problem):
     est = gnc.optimize()
     assert gnc.getWeights()[0] == 1.0
     assert pose_errors(est, poses).max() < 0.01
-
-
-def _ring_isam(poses, odometry, loop, params, extra_updates, rng):
-    isam = gtsam.ISAM2(params)
-    for k in range(len(poses)):
-        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        if k == 0:
-            g.add(gtsam.PriorFactorSimilarity3(0, sim3.to_gtsam(poses[0]), gtsam.noiseModel.Isotropic.Sigma(7, 1e-6)))
-            v.insert(0, sim3.to_gtsam(poses[0]))
-        else:
-            g.add(odometry[k - 1])
-            prev = sim3.from_gtsam(isam.calculateEstimate().atSimilarity3(k - 1))
-            guess = prev @ sim3.relative(poses[k - 1], poses[k]) @ sim3.exp(rng.normal(size=7) * 0.02)
-            v.insert(k, sim3.to_gtsam(guess))
-        if k == len(poses) - 1:
-            g.add(loop)
-        isam.update(g, v)
-    for _ in range(extra_updates):
-        isam.update()
-    return isam.calculateEstimate()
-
-
-def test_isam2_needs_eager_relinearisation_and_extra_updates():
-    rng = np.random.default_rng(3)
-    poses = ring_poses(8)
-    odometry = [ray_edge(rng, poses, k, k + 1, n=800) for k in range(7)]
-    loop = ray_edge(rng, poses, 7, 0, n=800)
-    g = graph_of([gtsam.PriorFactorSimilarity3(0, sim3.to_gtsam(poses[0]), gtsam.noiseModel.Isotropic.Sigma(7, 1e-6))]
-                 + odometry + [loop])
-    init = gtsam.Values()
-    for k, T in enumerate(poses):
-        init.insert(k, sim3.to_gtsam(T if k == 0 else sim3.retract(T, rng.normal(size=7) * 0.02)))
-    e_lm = pose_errors(gtsam.LevenbergMarquardtOptimizer(g, init).optimize(), poses).max()
-    e_default = pose_errors(_ring_isam(poses, odometry, loop, gtsam.ISAM2Params(), 3, rng), poses).max()
-    params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(0.01)
-    params.relinearizeSkip = 1
-    e_tuned = pose_errors(_ring_isam(poses, odometry, loop, params, 3, rng), poses).max()
-    print(f"max pose error: LM {e_lm:.2e}, iSAM2 default {e_default:.2e}, iSAM2 0.01/1 + 3 updates {e_tuned:.2e}")
-    assert e_tuned < 2 * e_lm, f"tuned iSAM2 {e_tuned:.2e} against LM {e_lm:.2e}"
-    assert e_default > 5 * e_lm, f"default iSAM2 {e_default:.2e} against LM {e_lm:.2e}"

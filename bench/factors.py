@@ -1,7 +1,12 @@
-"""Compressed (8-row) against uncompressed (4N-row) RayFactors, side by side on the same problems.
+"""The dense factors' cost, side by side in one run.
 
-Reports linearisation throughput in matches/s for one factor, and one Levenberg-Marquardt
-iteration on a chain of keyframes (default 20 keyframes, 10,000 matches per edge), with ratios.
+1. One factor's ``linearize`` and ``error`` at 10 and 50,000 matches: the compiled kernels
+   (numba, ``backend="fast"``, the CPU default when numba is installed) against the torch kernels
+   (``backend="torch"``, the reference and the GPU path), as ratios; and what float64 Gram
+   accumulation costs over float32 on the torch path (residuals in float32, as on a GPU).
+2. Compressed (8-row) against uncompressed (4N-row) RayFactors: linearisation throughput and one
+   Levenberg-Marquardt iteration on a chain of keyframes (default 20 keyframes, 10,000 matches
+   per edge).
 
     python bench/factors.py [--quick]
 """
@@ -16,11 +21,13 @@ from pathlib import Path
 
 import gtsam
 import numpy as np
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.machine import print_machine  # noqa: E402
-from factors import RayFactor, sim3  # noqa: E402
+from factors import PixelDepthFactor, RayFactor, fast, sim3  # noqa: E402
+from factors.kernels import ray_dist_residual  # noqa: E402
 
 
 def chain_problem(n_kf: int, n_match: int, seed: int = 0):
@@ -59,6 +66,63 @@ def best_of(fn, repeats: int) -> float:
     return min(times)
 
 
+def per_call(fn, min_time: float = 0.2) -> float:
+    """Best-of-5 seconds per call of fn, each sample running for about min_time."""
+    fn()
+    t0 = time.perf_counter()
+    fn()
+    reps = max(1, int(min_time / max(time.perf_counter() - t0, 1e-7)))
+    return min(best_of(lambda: [fn() for _ in range(reps)], 5) / reps, float("inf"))
+
+
+def one_factor(n: int, seed: int = 1) -> dict:
+    """Per-call seconds of one factor's linearize / error with each backend, at n matches."""
+    rng = np.random.default_rng(seed)
+    T_ij = sim3.make(gtsam.Rot3.Ypr(0.1, -0.05, 0.02).matrix(), [0.3, 0.0, 0.1], 1.2)
+    z = rng.uniform(1.0, 5.0, n)
+    X_j = np.column_stack([rng.uniform(-0.6, 0.6, (n, 2)) * z[:, None], z])
+    X_i = sim3.act(T_ij, X_j) + rng.normal(size=X_j.shape) * 1e-3
+    q = rng.uniform(1.5, 3.0, n)
+    K = np.array([[300.0, 0, 160.0], [0, 300.0, 120.0], [0, 0, 1]])
+    P = sim3.act(T_ij, X_j)
+    uv = P[:, :2] / P[:, 2:] * 300.0 + [160.0, 120.0]
+    v = gtsam.Values()
+    v.insert(0, sim3.to_gtsam(np.eye(4)))
+    v.insert(1, sim3.to_gtsam(sim3.retract(T_ij, rng.normal(size=7) * 0.01)))
+    out = {}
+    backends = ("fast", "torch") if fast.AVAILABLE else ("torch",)
+    for be in backends:
+        ray = RayFactor(0, 1, X_i, X_j, q, backend=be)
+        pix = PixelDepthFactor(0, 1, X_j, uv, np.log(P[:, 2]), q, K, size=(320, 240), backend=be)
+        out[be] = {"ray_linearize": per_call(lambda: ray.linearize(v)), "ray_error": per_call(lambda: ray.error(v)),
+                   "pixel_linearize": per_call(lambda: pix.linearize(v))}
+    # float64 against float32 Gram accumulation on the torch path (float32 residuals, as on a GPU)
+    Xi32, Xj32 = torch.tensor(X_i, dtype=torch.float32), torch.tensor(X_j, dtype=torch.float32)
+    e, J = ray_dist_residual(Xi32, Xj32, torch.tensor(T_ij, dtype=torch.float32))
+    A = torch.cat([J, e[..., None]], dim=-1).reshape(-1, 8)
+    out["gram_f32"] = per_call(lambda: A.T @ A)
+    out["gram_f64"] = per_call(lambda: (lambda B: B.T @ B)(A.double()))
+    return out
+
+
+def fixed_cost_section(sizes) -> dict:
+    rows = {n: one_factor(n) for n in sizes}
+    print("\none factor, per call (fast = compiled numba kernels, torch = torch kernels)")
+    if not fast.AVAILABLE:
+        print("  numba is not installed: torch only (pip install gtsam-mamd[fast])")
+    print(f"{'':28s}{'fast':>12s}{'torch':>12s}{'torch/fast':>12s}")
+    for n in sizes:
+        r = rows[n]
+        for key, label in (("ray_linearize", "RayFactor.linearize"), ("ray_error", "RayFactor.error"),
+                           ("pixel_linearize", "PixelDepthFactor.linearize")):
+            t = r["torch"][key]
+            f = r["fast"][key] if "fast" in r else float("nan")
+            print(f"{label + f' {n}':28s}{f * 1e6:10.1f}us{t * 1e6:10.1f}us{t / f:12.1f}")
+        print(f"{f'Gram f32 -> f64 {n}':28s}{r['gram_f32'] * 1e6:10.1f}us{r['gram_f64'] * 1e6:10.1f}us"
+              f"{r['gram_f64'] / r['gram_f32']:12.2f}  (f64/f32, torch, float32 residuals)")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="5 keyframes, 2,000 matches per edge")
@@ -67,6 +131,9 @@ def main() -> None:
     args = ap.parse_args()
     n_kf, n_match = (5, 2000) if args.quick else (args.keyframes, args.matches)
     print_machine()
+    torch.set_num_threads(1)
+    sizes = (10, 5000) if args.quick else (10, 50000)
+    fixed = fixed_cost_section(sizes)
     edges, init, T0 = chain_problem(n_kf, n_match)
     repeats = 3
     rows = {}
@@ -105,7 +172,14 @@ def main() -> None:
         ratio = (c / u if key == "linearize_matches_per_s" else u / c) if c and u else float("nan")
         print(f"{label:22s}" + fmt.format(c) + fmt.format(u) + f"{ratio:9.2f}")
     speedup = rows["uncompressed"]["lm_iteration_s"] / rows["compressed"]["lm_iteration_s"]
-    print(json.dumps({"bench": "factors", "keyframes": n_kf, "matches_per_edge": n_match,
+    small, large = fixed[sizes[0]], fixed[sizes[1]]
+    headline = {f"{be}_linearize_us_{n}": fixed[n][be]["ray_linearize"] * 1e6 for n in sizes for be in fixed[n]
+                if be in ("fast", "torch")}
+    if fast.AVAILABLE:
+        headline["torch_over_fast_linearize_small"] = small["torch"]["ray_linearize"] / small["fast"]["ray_linearize"]
+        headline["torch_over_fast_linearize_large"] = large["torch"]["ray_linearize"] / large["fast"]["ray_linearize"]
+    headline["gram_f64_over_f32_large"] = large["gram_f64"] / large["gram_f32"]
+    print(json.dumps({"bench": "factors", "keyframes": n_kf, "matches_per_edge": n_match, **headline,
                       "compressed_linearize_matches_per_s": rows["compressed"]["linearize_matches_per_s"],
                       "uncompressed_linearize_matches_per_s": rows["uncompressed"]["linearize_matches_per_s"],
                       "compressed_lm_iteration_s": rows["compressed"]["lm_iteration_s"],

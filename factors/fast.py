@@ -27,7 +27,13 @@ except ImportError:  # the torch kernels are used instead
 AVAILABLE = numba is not None
 #: Rays are summed in this many fixed chunks (parallel over chunks, deterministic order).
 CHUNKS = 16
-_MIN_PARALLEL = 4096
+#: Fewest matches for the multi-threaded kernel (when numba has more than one thread; set
+#: ``NUMBA_NUM_THREADS=1`` on a shared machine). Results are the same either way.
+MIN_PARALLEL = 20000
+
+
+def _parallel(n: int) -> bool:
+    return n >= MIN_PARALLEL and numba.get_num_threads() > 1
 
 
 def _rho_w(x, k, loss):
@@ -271,7 +277,7 @@ def ray_system(Xu_i: np.ndarray, d_i: np.ndarray, X_j: np.ndarray, sqrt_info: np
     """
     out, Gs, costs = System(), np.zeros((CHUNKS, 8, 8)), np.zeros(CHUNKS)
     Ad = _NO_AD if Ad is None else Ad
-    if len(X_j) >= _MIN_PARALLEL:
+    if _parallel(len(X_j)):
         _ray_parallel(Xu_i, d_i, X_j, sqrt_info, _normalise(M), float(k), int(loss), bool(jacobian), Gs, costs)
         out.ok, out.cost = _finish(Gs, costs, float(weight), Ad, bool(jacobian), out.G, out.R, out.err, out.Hi,
                                    out.Hj)
@@ -292,7 +298,7 @@ def pixel_system(X_j: np.ndarray, uv_i: np.ndarray, logz_i: np.ndarray, sqrt_inf
     """
     out, Gs, costs = System(), np.zeros((CHUNKS, 8, 8)), np.zeros(CHUNKS)
     Ad = _NO_AD if Ad is None else Ad
-    if len(X_j) >= _MIN_PARALLEL:
+    if _parallel(len(X_j)):
         _pixel_parallel(X_j, uv_i, logz_i, sqrt_info, _normalise(M), cam, float(k), int(loss), bool(jacobian), Gs,
                         costs)
         out.ok, out.cost = _finish(Gs, costs, float(weight), Ad, bool(jacobian), out.G, out.R, out.err, out.Hi,

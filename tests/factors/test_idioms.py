@@ -241,7 +241,8 @@ def _normal_equations(f, v):
 @pytest.mark.skipif(not fast.AVAILABLE, reason="numba is not installed (pip install gtsam-mamd[fast])")
 @pytest.mark.parametrize("loss", ["huber", "cauchy", "tukey", "geman_mcclure", "l2"])
 @pytest.mark.parametrize("n", [300, 6000])
-def test_compiled_system_equals_torch(rng, loss, n):
+def test_compiled_system_equals_torch(rng, monkeypatch, loss, n):
+    monkeypatch.setattr(fast, "MIN_PARALLEL", 5000)  # 6000 matches take the multi-threaded kernel
     T_i, T_j = random_pose(rng), random_pose(rng)
     X_i, X_j, q = make_matches(rng, sim3.relative(T_i, T_j), n=n, noise=0.02, outlier_frac=0.2)
     v = values_of(T_i, sim3.retract(T_j, rng.normal(size=7) * 0.01))

@@ -132,7 +132,7 @@ def main() -> None:
     n_kf, n_match = (5, 2000) if args.quick else (args.keyframes, args.matches)
     print_machine()
     torch.set_num_threads(1)
-    sizes = (10, 5000) if args.quick else (10, 50000)
+    sizes = (10, 50000)
     fixed = fixed_cost_section(sizes)
     edges, init, T0 = chain_problem(n_kf, n_match)
     repeats = 3

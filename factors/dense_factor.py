@@ -165,7 +165,7 @@ class DenseResiduals:
         """The robust cost ``weight * sum rho(s e)``."""
         if self.use_fast:
             return self.fast_system(self.relative(values).matrix(), None, False).cost
-        return float(self.weight * rho(self.whitened(values), self.k, self.loss).sum())
+        return float(self.weight * rho(self.whitened(values).double(), self.k, self.loss).sum())
 
     def __call__(self, this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
         """GTSAM's error function: residual rows, and Jacobians into ``H`` when it is a list."""
@@ -192,7 +192,7 @@ class DenseResiduals:
             e, J, s = self.torch_residual(T_t, jacobian=H is not None)
             b = s * e
             if H is None:
-                r = self.weight * rho(b, self.k, self.loss)
+                r = self.weight * rho(b.double(), self.k, self.loss)
                 if self.compress:
                     out = np.zeros(COMPRESSED_DIM)
                     out[-1] = np.sqrt(2.0 * float(r.sum()))

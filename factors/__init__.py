@@ -1,7 +1,9 @@
-"""Dense Sim(3) ray factors for GTSAM, and the Sim(3) maths they use.
+"""Dense Sim(3) ray factors for GTSAM, the Sim(3) maths they use, and GNC for graphs that hold them.
 
-Standalone: depends on gtsam, numpy and torch only. See :mod:`factors.sim3` for the pose
-convention (camera-to-world ``p_w = s R p_c + t``) and how it maps to ``gtsam.Similarity3``.
+Standalone: depends on gtsam, numpy and torch only (numba, when installed, compiles the CPU
+kernels: :mod:`factors.fast`). See :mod:`factors.sim3` for the pose convention (camera-to-world
+``p_w = s R p_c + t``) and how it maps to ``gtsam.Similarity3``, and docs/factors.md for the API.
+If a local module of yours is called ``factors``, import ``gtsam_mamd.factors`` instead.
 """
 
 from .align import ransac_umeyama, umeyama

@@ -75,3 +75,9 @@ def test_tum_keeps_scale_in_translation(rng):
     assert abs(np.linalg.norm(q) - 1) < 1e-12
     R, _, _ = sim3.decompose(T)
     np.testing.assert_allclose(sim3.from_tum(t, q)[:3, :3], R, atol=1e-12)
+
+
+def test_closed_form_adjoint_equals_gtsam(rng):
+    for _ in range(5):
+        T = random_pose(rng)
+        np.testing.assert_allclose(sim3.adjoint(T), sim3.to_gtsam(T).AdjointMap(), atol=1e-12)

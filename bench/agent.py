@@ -62,12 +62,12 @@ def child(prior_name: str, data_root: str, size: int, out: str) -> dict:
     est = Trajectory.read(Path(out) / "trajectory.txt")
     m = run.manifest
     payload = sum(f.stat().st_size for f in Path(out).rglob("*") if f.is_file())
-    kfs = m["counts"]["keyframes"]
+    kfs = m.counts.keyframes
     path = float(np.sum(np.linalg.norm(np.diff(gt.poses[:, :3, 3], axis=0), axis=1)))
-    return {"prior": prior_name, "frames": m["counts"]["frames"], "keyframes": kfs,
-            "loop_edges": m["counts"]["loop_edges"], "fps": m["fps"],
-            "fps_excluding_network": m["fps_excluding_network"],
-            "stage_ms_per_frame": {k: round(1e3 * v / m["counts"]["frames"], 2) for k, v in m["timings"].items()},
+    return {"prior": prior_name, "frames": m.counts.frames, "keyframes": kfs,
+            "loop_edges": m.counts.loop_edges, "fps": m.fps,
+            "fps_excluding_network": m.fps_excluding_network,
+            "stage_ms_per_frame": {k: round(1e3 * v / m.counts.frames, 2) for k, v in m.timings.items()},
             "ate_sim3_m": ate(gt, est, "sim3").stats.rmse, "ate_se3_m": ate(gt, est, "se3").stats.rmse,
             "path_m": path, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
             "submap_mb": payload / MB, "mb_per_keyframe": payload / MB / max(kfs, 1)}

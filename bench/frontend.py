@@ -43,6 +43,7 @@ from gtsam_mamd.frontend.fusion import CanonicalPointmap  # noqa: E402
 from gtsam_mamd.frontend.keyframes import Keyframe  # noqa: E402
 from gtsam_mamd.frontend.matching import (check_distance, index_to_pixel, project_rays, ray_image,  # noqa: E402
                                           refine_matches)
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.frontend.tracking import FrameTracker  # noqa: E402
 from gtsam_mamd.prior.simulated import SimulatedPrior  # noqa: E402
 from gtsam_mamd.timing import StageTimer  # noqa: E402
@@ -137,7 +138,7 @@ def run(frames: list[Frame], counter: ByteCounter | None = None) -> dict[str, li
     X, C = prior.mono(frames[0])
     kf = Keyframe(0, frames[0], frames[0].T_wc_gt.copy(), CanonicalPointmap.first(X, C))
     timer = LabelTimer(counter)
-    tracker = FrameTracker(prior, cfg.tracking, cfg.matching, cfg.use_calib, timer)
+    tracker = FrameTracker(prior, cfg.tracking, cfg.matching, ResidualModel(cfg.use_calib), timer)
     T_guess = kf.T_wc
     H, W = frames[0].shape
     out: dict[str, list[float]] = {k: [] for k in ("wall", "prior", "match_total", "tracking", "fusion", "matching",

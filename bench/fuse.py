@@ -39,7 +39,7 @@ from gtsam_mamd.data.registry import open_sequence, resolve_sequence  # noqa: E4
 from gtsam_mamd.data.synth import generate_scene  # noqa: E402
 from gtsam_mamd.prior import make_prior  # noqa: E402
 from gtsam_mamd.server import PairCache, fuse  # noqa: E402
-from gtsam_mamd.submap.format import STATUS_CODES, SubmapData  # noqa: E402
+from gtsam_mamd.submap.format import STATUS_CODES, AgentInfo, Manifest, PriorInfo, SubmapData  # noqa: E402
 from gtsam_mamd.submap.writer import write_submap  # noqa: E402
 
 AGENTS = 3
@@ -68,8 +68,7 @@ def make_submap(seq_dir: Path, name: str, agent_id: int, prior, cfg, rng: np.ran
         ret.append(e.retrieval)
     K = len(frames)
     return SubmapData(
-        manifest={"agent": {"id": agent_id, "name": name}, "prior": {"name": prior.name},
-                  "camera": frames[0].camera.to_dict(), "complete": True},
+        manifest=Manifest(agent=AgentInfo(agent_id, name), prior=PriorInfo(prior.name), camera=frames[0].camera),
         kf_id=np.arange(K), frame_index=np.array([f.index for f in frames]),
         timestamp=np.array([f.timestamp for f in frames]), T_wc=np.array(poses), X=np.stack(X), C=np.stack(C),
         N=np.ones(K, np.int32), rgb=np.stack([f.rgb for f in frames]),

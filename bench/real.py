@@ -53,9 +53,9 @@ def main() -> None:
             m = run.manifest
             gt = Trajectory(*open_sequence(spec, cfg.dataset).gt_trajectory(), "gt")
             est = Trajectory.read(Path(tmp) / name / "trajectory.txt")
-            n = m["counts"]["frames"]
-            rows.append({"agent": name, "frames": n, "lost": m["counts"]["lost"], "keyframes": m["counts"]["keyframes"],
-                         "fps": m["fps"], "ms_per_frame": {k: round(1e3 * v / n, 1) for k, v in m["timings"].items()},
+            n = m.counts.frames
+            rows.append({"agent": name, "frames": n, "lost": m.counts.lost, "keyframes": m.counts.keyframes,
+                         "fps": m.fps, "ms_per_frame": {k: round(1e3 * v / n, 1) for k, v in m.timings.items()},
                          "ate_se3_m": ate(gt, est, "se3").stats.rmse, "ate_sim3_m": ate(gt, est, "sim3").stats.rmse})
             pairs[name] = gt
             outs.append(run.out)

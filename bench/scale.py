@@ -49,6 +49,7 @@ def fuse_child(out: str, urls: list[str]) -> dict:
 
 
 def one_fleet(n: int, frames: int, tmp: Path) -> dict:
+    from gtsam_mamd.config import prior_overrides
     from gtsam_mamd.data.synth import generate_scene
     from gtsam_mamd.pipeline.jobs import RunOptions
     from gtsam_mamd.pipeline.local import run_local
@@ -56,7 +57,7 @@ def one_fleet(n: int, frames: int, tmp: Path) -> dict:
 
     scene = generate_scene(tmp / "SynthMultiagent", scene=f"scale{n}", agents=n, frames=frames, size=SIZE, seed=0)
     seqs = [str(scene / f"scale{n}_part{k}") for k in range(1, n + 1)]
-    jobs = agent_jobs(seqs, str(tmp / f"run{n}"), RunOptions(prior="simulated", overrides=OVERRIDES),
+    jobs = agent_jobs(seqs, str(tmp / f"run{n}"), RunOptions(overrides=OVERRIDES + prior_overrides("simulated")),
                       fmt="replica_multiagent")
     t0 = time.perf_counter()
     outcomes = run_local(jobs)

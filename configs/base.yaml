@@ -3,6 +3,56 @@ use_calib: false
 # SE(3) tracking and unit-scale keyframes; null: when the prior is metric (rgbd)
 fix_scale: null
 
+# The pointmap prior; see gtsam_mamd.config.PriorConfig (--prior, --checkpoint, --device, --seed set these).
+prior:
+  name: mast3r
+  checkpoint: null  # null: $MAST3R_CHECKPOINT
+  device: null  # null: cuda if available, else cpu
+  precision: auto  # MASt3R autocast: auto (fp16 on CUDA, fp32 on CPU), fp32, fp16, bf16
+  retrieval_tokens: 300
+  batch_size: 4
+  seed: 0
+  rgbd:
+    # depth noise sigma_z = a + b z^2 and confidences; checked against tracking.Q_conf and local_opt.Q_conf
+    noise:
+      a: 0.001
+      b: 0.002
+      min_depth: 0.1
+      max_depth: 10.0
+      edge_rel: 0.05
+      C_floor: 3.0
+      C_max: 10.0
+      C_edge: 1.2
+      Q_edge: 0.2
+      Q_invalid: 0.1
+    registration:
+      max_features: 1000
+      contrast_threshold: 0.01
+      retrieval_tokens: 500
+      ratio: 0.8
+      inlier_rel: 0.02
+      iterations: 500
+      min_inliers: 12
+      min_spread: 0.05
+    dense:
+      iterations: [20, 10, 5]
+      depth_diff_max: 0.07
+      min_overlap: 0.2
+      consistency_rel: 0.02
+      consistency_gray: 0.1
+      good_consistency: 0.6
+      min_consistency: 0.1
+      refined_margin: 0.03
+  simulated:
+    depth_noise: 0.003
+    scale_sigma: 0.03
+    outlier_frac: 0.02
+    desc_dim: 24
+    desc_length: 0.03
+    desc_noise: 0.1
+    retrieval_dim: 64
+    retrieval_length: 0.5
+
 dataset:
   subsample: 1
   max_frames: null
@@ -58,6 +108,13 @@ retrieval:
   # (PointmapPrior.retrieval_min_score: 0.1 for encoder tokens, 0.2 for the rgbd prior's RootSIFT,
   # from bench/retrieval.py). MASt3R-SLAM's ASMK threshold 5e-3 would admit every keyframe here.
   min_thresh: null
+  # every retrieval.KeyframeIndex (agents and server)
+  index:
+    proj_dim: 128
+    max_tokens: 256
+    shortlist: 32
+    alpha: 3.0
+    seed: 0
 
 reloc:
   min_match_frac: 0.3

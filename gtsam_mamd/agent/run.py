@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass
@@ -20,7 +21,8 @@ from gtsam_mamd.data.preprocess import network_frames
 from gtsam_mamd.data.registry import SequenceSpec, open_sequence
 from gtsam_mamd.errors import DataError
 from gtsam_mamd.prior.base import PointmapPrior
-from gtsam_mamd.submap.format import STATUS_CODES, SubmapData
+from gtsam_mamd.kinds import STATUS_CODES
+from gtsam_mamd.submap.format import AgentInfo, Manifest, PriorInfo, RunCounts, SequenceInfo, SubmapData
 from gtsam_mamd.submap.writer import write_submap
 from gtsam_mamd.timing import StageTimer
 
@@ -33,11 +35,11 @@ class AgentRun:
     """What a finished agent run produced."""
 
     slam: AgentSLAM
-    manifest: dict
+    manifest: Manifest
     out: str
 
 
-def submap_from_slam(slam: AgentSLAM, manifest: dict) -> SubmapData:
+def submap_from_slam(slam: AgentSLAM, manifest: Manifest) -> SubmapData:
     """The agent's state as plain submap arrays."""
     kfs = slam.keyframes
     enc_keys = sorted(kfs[0].frame.encoding.arrays) if kfs else []
@@ -73,36 +75,29 @@ def _retrieval_rows(kfs) -> Optional[tuple[str, list[np.ndarray]]]:
 
 def build_manifest(slam: AgentSLAM, spec: SequenceSpec, sequence_len: int, prior: PointmapPrior, cfg: Config,
                    timer: StageTimer, wall: float, camera_net, camera_orig, complete: bool,
-                   init_from_gt: bool = False) -> dict:
+                   init_from_gt: bool = False) -> Manifest:
     """Everything the server and the evaluation need to know about the run."""
     timings = timer.as_dict()
     network = sum(timings.get(s, 0.0) for s in NETWORK_STAGES)
     n = slam.stats.frames
     caps = prior.capabilities
-    return {
-        "agent": {"id": slam.agent_id, "name": spec.name},
-        "sequence": {"name": spec.name, "format": spec.format, "path": str(spec.path), "registered": spec.registered,
-                     "frames": sequence_len},
-        "prior": {"name": prior.name, "simulated": caps.simulated, "metric": caps.metric,
-                  "descriptors": caps.descriptors, "needs_pose_guess": caps.needs_pose_guess},
-        "use_calib": cfg.use_calib,
-        "init_from_gt": bool(init_from_gt),
-        "camera": camera_net.to_dict() if camera_net else None,
-        "camera_original": camera_orig.to_dict() if camera_orig else None,
-        "config": cfg.to_dict(),
-        "software": {"gtsam_mamd": __version__, "gtsam": getattr(gtsam, "__version__", "4.3"),
-                     "torch": torch.__version__, "device": str(prior.device)},
-        "complete": complete,
-        "counts": {"frames": n, "tracked": n - slam.stats.lost, "lost": slam.stats.lost,
-                   "keyframes": len(slam.keyframes), "edges": len(slam.edges), "loop_candidates":
-                   slam.stats.loop_candidates, "loop_edges": slam.stats.loop_edges,
-                   "relocalisations": slam.stats.relocalisations, "graph_solves": slam.stats.solves},
-        "timings": timings,
-        "wall_seconds": round(wall, 3),
-        "fps": round(n / wall, 3) if wall > 0 else None,
-        "fps_excluding_network": round(n / (wall - network), 3) if wall - network > 0 else None,
-        "messages": slam.stats.messages,
-    }
+    return Manifest(
+        agent=AgentInfo(slam.agent_id, spec.name),
+        sequence=SequenceInfo(spec.name, spec.format, str(spec.path), spec.registered, sequence_len),
+        prior=PriorInfo(prior.name, caps.simulated, caps.metric, caps.descriptors, caps.needs_pose_guess),
+        use_calib=slam.residual.calibrated, fix_scale=slam.residual.fix_scale, retrieval_method=cfg.retrieval.method,
+        init_from_gt=bool(init_from_gt), camera=camera_net, camera_original=camera_orig,
+        config=dataclasses.replace(cfg, prior=dataclasses.replace(cfg.prior, name=prior.name)),
+        software={"gtsam_mamd": __version__, "gtsam": getattr(gtsam, "__version__", "4.3"),
+                  "torch": torch.__version__, "device": str(prior.device)},
+        complete=complete,
+        counts=RunCounts(frames=n, tracked=n - slam.stats.lost, lost=slam.stats.lost, keyframes=len(slam.keyframes),
+                         edges=len(slam.edges), loop_candidates=slam.stats.loop_candidates,
+                         loop_edges=slam.stats.loop_edges, relocalisations=slam.stats.relocalisations,
+                         graph_solves=slam.stats.solves),
+        timings=timings, wall_seconds=round(wall, 3), fps=round(n / wall, 3) if wall > 0 else None,
+        fps_excluding_network=round(n / (wall - network), 3) if wall - network > 0 else None,
+        messages=list(slam.stats.messages))
 
 
 def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, cfg: Config,
@@ -134,7 +129,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
     published_kfs = 0
     bar = tqdm(total=len(seq), desc=spec.name, unit="frame", file=sys.stderr, dynamic_ncols=True) if progress else None
 
-    def publish(complete: bool) -> dict:
+    def publish(complete: bool) -> Manifest:
         manifest = build_manifest(slam, spec, len(seq), prior, cfg, timer, time.perf_counter() - t0, camera_net,
                                   seq.camera, complete, init_from_gt)
         with timer.stage("io"):

@@ -19,7 +19,7 @@ frame's pose is ``T_wk T_kf``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from enum import Enum
 from typing import Optional
 
@@ -30,9 +30,11 @@ from gtsam_mamd.config import Config
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.frontend.tracking import FrameTracker
 from gtsam_mamd.graph.builder import optimize_keyframes
 from gtsam_mamd.graph.edges import Edge, match_pairs
+from gtsam_mamd.kinds import EdgeKind, FrameStatus
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.timing import StageTimer
 from retrieval import KeyframeIndex
@@ -53,14 +55,14 @@ class FrameRecord:
         timestamp: seconds.
         kf: reference keyframe id, or -1 while lost (no pose).
         T_kf: (4, 4) frame camera in the reference keyframe's camera.
-        status: ``"tracked"``, ``"keyframe"``, ``"relocalised"`` or ``"lost"``.
+        status: where it ended up.
     """
 
     index: int
     timestamp: float
     kf: int
     T_kf: np.ndarray
-    status: str
+    status: FrameStatus
 
 
 @dataclass
@@ -95,8 +97,8 @@ class AgentSLAM:
         self.cfg = cfg
         self.agent_id = agent_id
         self.timer = timer or StageTimer()
-        self.fix_scale = prior.fixes_scale(cfg.fix_scale)
-        self.tracker = FrameTracker(prior, cfg.tracking, cfg.matching, cfg.use_calib, self.timer, self.fix_scale)
+        self.residual = ResidualModel.resolve(cfg, prior)
+        self.tracker = FrameTracker(prior, cfg.tracking, cfg.matching, self.residual, self.timer)
         self.keyframes: list[Keyframe] = []
         self.edges: list[Edge] = []
         self.frames: list[FrameRecord] = []
@@ -107,8 +109,7 @@ class AgentSLAM:
         #: the last tracked inter-frame motion (camera f in camera f-1); None at the start and after a loss
         self._velocity: Optional[np.ndarray] = None
         self._T_w0 = np.eye(4) if T_w0 is None else np.asarray(T_w0, dtype=np.float64)
-        thresh = cfg.retrieval.min_thresh
-        self._min_score = prior.retrieval_min_score if thresh is None else float(thresh)
+        self._min_score = prior.retrieval_threshold(cfg.retrieval.min_thresh)
 
     # ------------------------------------------------------------------ per frame
     def process(self, frame: Frame) -> FrameRecord:
@@ -121,7 +122,7 @@ class AgentSLAM:
         else:
             record = self._relocalise(frame)
         self.frames.append(record)
-        if record.status == "lost":
+        if record.status is FrameStatus.LOST:
             self.stats.lost += 1
             self._velocity = None
         else:
@@ -134,7 +135,7 @@ class AgentSLAM:
         kf = self._add_keyframe(frame, self._T_w0, CanonicalPointmap.first(X, C))
         self._index_add(kf)
         self.mode = Mode.TRACKING
-        return FrameRecord(frame.index, frame.timestamp, kf.id, np.eye(4), "keyframe")
+        return FrameRecord(frame.index, frame.timestamp, kf.id, np.eye(4), FrameStatus.KEYFRAME)
 
     def _track(self, frame: Frame) -> FrameRecord:
         kf = self.keyframes[-1]
@@ -142,16 +143,16 @@ class AgentSLAM:
         if not res.ok:
             self.stats.messages.append(f"frame {frame.index}: tracking lost ({res.reason})")
             self.mode = Mode.RELOC
-            return FrameRecord(frame.index, frame.timestamp, -1, np.eye(4), "lost")
+            return FrameRecord(frame.index, frame.timestamp, -1, np.eye(4), FrameStatus.LOST)
         # the motion from the last frame, both poses from before this frame's keyframe solve; rigid part only
         R, t, _ = sim3.decompose(sim3.relative(self._T_last, res.T_wf))
         self._velocity = sim3.make(R, t)
         if not res.new_keyframe:
-            return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, "tracked")
+            return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, FrameStatus.TRACKED)
         new = self._add_keyframe(frame, res.T_wf, CanonicalPointmap.first(res.X_ff, res.C_ff))
         self.tracker.reset_matches()
         self._connect(new)
-        return FrameRecord(frame.index, frame.timestamp, new.id, np.eye(4), "keyframe")
+        return FrameRecord(frame.index, frame.timestamp, new.id, np.eye(4), FrameStatus.KEYFRAME)
 
     def _pose_guess(self) -> np.ndarray:
         """The tracking guess: constant velocity for priors that refine the guess (``rgbd``, whose
@@ -169,13 +170,13 @@ class AgentSLAM:
         with self.timer.stage("retrieval"):
             hits = self.index.query(enc.retrieval, k=self.cfg.retrieval.k, min_score=self._min_score,
                                     agents=[self.agent_id])
-        lost = FrameRecord(frame.index, frame.timestamp, -1, np.eye(4), "lost")
+        lost = FrameRecord(frame.index, frame.timestamp, -1, np.eye(4), FrameStatus.LOST)
         if not hits:
             return lost
         candidates = [self.keyframes[h.keyframe_id] for h in hits]
         T_guess = candidates[0].T_wc
         probe = Keyframe(len(self.keyframes), frame, T_guess, CanonicalPointmap.first(X, C))
-        edges = self._match(candidates, probe, kind="loop", guesses=None)
+        edges = self._match(candidates, probe, kind=EdgeKind.LOOP, guesses=None)
         fracs = [e.match_frac for e in edges]
         thresh = self.cfg.reloc.min_match_frac
         good = [e for e in edges if e.match_frac >= thresh]
@@ -190,7 +191,7 @@ class AgentSLAM:
                                    f"{[e.i for e in good]} (match fractions {np.round(fracs, 3).tolist()})")
         self.tracker.reset_matches()
         self.mode = Mode.TRACKING
-        return FrameRecord(frame.index, frame.timestamp, probe.id, np.eye(4), "relocalised")
+        return FrameRecord(frame.index, frame.timestamp, probe.id, np.eye(4), FrameStatus.RELOCALISED)
 
     # ------------------------------------------------------------------ keyframe graph
     def _add_keyframe(self, frame: Frame, T_wc: np.ndarray, pointmap: CanonicalPointmap) -> Keyframe:
@@ -203,10 +204,10 @@ class AgentSLAM:
             enc = self.prior.encode(kf.frame)
         with self.timer.stage("retrieval"):
             if self.index is None:
-                self.index = KeyframeIndex(enc.retrieval.shape[1])
+                self.index = KeyframeIndex(enc.retrieval.shape[1], **asdict(self.cfg.retrieval.index))
             self.index.add(kf.id, self.agent_id, enc.retrieval)
 
-    def _match(self, targets: list[Keyframe], kf: Keyframe, kind: str, guesses) -> list[Edge]:
+    def _match(self, targets: list[Keyframe], kf: Keyframe, kind: EdgeKind, guesses) -> list[Edge]:
         """Edges (target, kf) for each target, decoded and matched in one batch."""
         with self.timer.stage("edges"):
             edges = match_pairs(self.prior, [(t, kf) for t in targets], self.cfg.local_opt.Q_conf, self.cfg.matching,
@@ -223,11 +224,11 @@ class AgentSLAM:
                                     exclude=[(self.agent_id, prev.id)], agents=[self.agent_id])
         loop_ids = sorted({h.keyframe_id for h in hits} - {prev.id, kf.id})
         self._index_add(kf)
-        seq = self._match([prev], kf, "sequential", [sim3.relative(prev.T_wc, kf.T_wc)])
+        seq = self._match([prev], kf, EdgeKind.SEQUENTIAL, [sim3.relative(prev.T_wc, kf.T_wc)])
         self.edges.extend(seq)
         if loop_ids:
             self.stats.loop_candidates += len(loop_ids)
-            loops = self._match([self.keyframes[i] for i in loop_ids], kf, "loop", None)
+            loops = self._match([self.keyframes[i] for i in loop_ids], kf, EdgeKind.LOOP, None)
             accepted = [e for e in loops if e.match_frac >= self.cfg.local_opt.min_match_frac]
             self.stats.loop_edges += len(accepted)
             self.edges.extend(accepted)
@@ -238,8 +239,7 @@ class AgentSLAM:
         with self.timer.stage("graph"):
             nodes = {kf.id: kf for kf in self.keyframes}
             fixed = range(min(self.cfg.local_opt.pin, len(self.keyframes)))
-            sol = optimize_keyframes(nodes, self.edges, fixed, self.cfg.local_opt, self.cfg.use_calib,
-                                     fix_scale=self.fix_scale)
+            sol = optimize_keyframes(nodes, self.edges, fixed, self.cfg.local_opt, self.residual)
         for node, T in sol.poses.items():
             self.keyframes[node].T_wc = T
         self.stats.solves += 1

@@ -17,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seq", required=True, help="registered sequence name (configs/sequences.yaml) or a path")
     p.add_argument("--format", default=None, help="dataset format when --seq is a path (default: detected)")
     p.add_argument("--out", required=True, help="submap folder (a path or an fsspec URL such as s3://bucket/run/a1)")
-    add_run_options(p, default_prior="mast3r")
+    add_run_options(p)
     p.add_argument("--publish-every", type=int, default=0, metavar="K",
                    help="also publish a partial submap every K keyframes (default: only at the end)")
     p.add_argument("--init-from-gt", action="store_true",
@@ -33,14 +33,14 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
     cfg = run_config(args)
     spec = resolve_sequence(args.seq, data_root=args.data_root, fmt=args.format)
-    prior = make_prior(args.prior, checkpoint=args.checkpoint, device=args.device, seed=args.seed)
+    prior = make_prior(cfg)
     if prior.capabilities.simulated:
         print("agent: prior 'simulated' fabricates network outputs from ground truth (a test tool)", file=sys.stderr)
     run = run_agent(spec, args.out, prior, cfg, progress=not args.quiet, publish_every=args.publish_every,
                     init_from_gt=args.init_from_gt)
     m = run.manifest
-    c = m["counts"]
-    print(f"agent {spec.name}: {c['frames']} frames ({c['lost']} lost), {c['keyframes']} keyframes, "
-          f"{c['loop_edges']} loop edges, {m['fps']} frames/s ({m['fps_excluding_network']} without the network) "
+    c = m.counts
+    print(f"agent {spec.name}: {c.frames} frames ({c.lost} lost), {c.keyframes} keyframes, "
+          f"{c.loop_edges} loop edges, {m.fps} frames/s ({m.fps_excluding_network} without the network) "
           f"-> {args.out}")
     return 0

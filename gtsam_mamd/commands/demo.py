@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import get_args
+
+from gtsam_mamd.config import PriorName
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -15,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "else rgbd. Exits with 1 when a check fails.")
     p.add_argument("--out", default="out/demo", help="run folder (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="a smaller scene (about 2 minutes on 2 cores)")
-    p.add_argument("--prior", choices=("mast3r", "rgbd", "simulated"), default=None,
+    p.add_argument("--prior", choices=get_args(PriorName), default=None,
                    help="pointmap prior (default: mast3r with a checkpoint, else rgbd)")
     p.add_argument("--checkpoint", default=None, metavar="PATH", help="MASt3R checkpoint (default: $MAST3R_CHECKPOINT)")
     p.add_argument("--data-root", default=None, metavar="DIR", help="where the scene is cached (default: $MAMD_DATA, "

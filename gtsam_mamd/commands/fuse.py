@@ -18,8 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--agents", nargs="+", required=True, metavar="SUBMAP",
                    help="submap folders (paths or fsspec URLs); the first usable one is the reference agent")
     p.add_argument("--out", required=True, help="output folder (a path or an fsspec URL)")
-    add_run_options(p, default_prior=None,
-                    prior_help="pointmap prior (default: the one recorded in the submaps' manifests)")
+    add_run_options(p, prior_help="pointmap prior (default: the one recorded in the submaps' manifests)")
     p.add_argument("--shared-origin", action="store_true",
                    help="agents started in one known frame (run with --init-from-gt): identity initial transforms")
     p.add_argument("--watch", action="store_true",
@@ -39,7 +38,7 @@ def _recorded_prior(urls: list[str]) -> str:
     reasons = []
     for url in urls:
         try:
-            name = (read_manifest(url).get("prior") or {}).get("name")
+            name = read_manifest(url).prior.name
         except SubmapError as exc:
             reasons.append(str(exc))
             continue
@@ -50,12 +49,15 @@ def _recorded_prior(urls: list[str]) -> str:
 
 
 def cmd_fuse(args: argparse.Namespace) -> int:
+    from gtsam_mamd.config import apply_overrides, prior_overrides
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
 
     cfg = run_config(args)
-    name = args.prior or (_wait_for_prior(args) if args.watch else _recorded_prior(args.agents))
-    prior = make_prior(name, checkpoint=args.checkpoint, device=args.device, seed=args.seed)
+    if args.prior is None:
+        name = _wait_for_prior(args) if args.watch else _recorded_prior(args.agents)
+        cfg = apply_overrides(cfg, prior_overrides(name))
+    prior = make_prior(cfg)
     if prior.capabilities.simulated:
         print("fuse: prior 'simulated' fabricates network outputs from ground truth (a test tool)", file=sys.stderr)
     if args.watch:

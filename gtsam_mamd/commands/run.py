@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gtsam_mamd.commands.options import add_run_options
+from gtsam_mamd.commands.options import add_run_options, run_overrides
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,24 +26,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--publish-every", type=int, default=0, metavar="K",
                    help="agents also publish partial submaps every K keyframes (kept if an agent dies)")
     p.add_argument("--no-eval", action="store_true", help="skip the evaluation")
-    add_run_options(p, default_prior="mast3r")
+    add_run_options(p)
     p.set_defaults(func=cmd_run)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from gtsam_mamd.config import prior_overrides
     from gtsam_mamd.pipeline.jobs import RunOptions
     from gtsam_mamd.pipeline.run import run_pipeline
 
-    opts = RunOptions(prior=args.prior, checkpoint=args.checkpoint, config=args.config, overrides=tuple(args.overrides),
-                      calib=args.calib, data_root=args.data_root, device=args.device, seed=args.seed,
+    opts = RunOptions(config=args.config, overrides=run_overrides(args), calib=args.calib, data_root=args.data_root,
                       init_from_gt=args.init_from_gt, publish_every=args.publish_every)
-    if args.prior == "mast3r":
+    prior = opts.load_config().prior
+    if prior.name == "mast3r":
         from gtsam_mamd.errors import CheckpointError
         from gtsam_mamd.prior.mast3r.prior import resolve_checkpoint
 
-        opts.checkpoint = resolve_checkpoint(args.checkpoint)
-        if args.ray is None and not Path(opts.checkpoint).exists():  # fail once here, not in every agent
-            raise CheckpointError(f"MASt3R checkpoint {opts.checkpoint}: no such file; pass --checkpoint PATH")
+        checkpoint = resolve_checkpoint(prior.checkpoint)
+        if args.ray is None and not Path(checkpoint).exists():  # fail once here, not in every agent
+            raise CheckpointError(f"MASt3R checkpoint {checkpoint}: no such file; pass --checkpoint PATH")
+        opts.overrides += prior_overrides(checkpoint=str(checkpoint))
     res = run_pipeline(args.seqs, args.out, opts, workers=args.workers, ray_address=args.ray,
                        shared_origin=args.shared_origin, evaluate=not args.no_eval, fmt=args.format)
     print(res.report())

@@ -1,11 +1,19 @@
-"""Timestamp association: the nearest reference sample to each query time."""
+"""Sensor-stream association for the loaders: for each image, the nearest sample of another stream.
+
+A loader pairs every colour image with a depth image or a ground-truth pose by
+:func:`nearest_stamp`: one answer per image (``-1`` when nothing is within ``max_dt``), in any
+order of the reference stamps, ties going to the earlier stamp. This is not the evaluation's
+pairing of two trajectories (:func:`gtsam_mamd.eval.associate.associate`), which follows evo's
+rules (the shorter trajectory is the query side, unmatched poses are dropped) so that our ATE
+agrees with ``evo_ape``.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 
-def associate_nearest(query: np.ndarray, reference: np.ndarray, max_dt: float) -> np.ndarray:
+def nearest_stamp(query: np.ndarray, reference: np.ndarray, max_dt: float) -> np.ndarray:
     """For each query time, the index of the nearest reference time, or -1 if none is within max_dt.
 
     Args:

@@ -40,7 +40,7 @@ from PIL import Image
 from gtsam_mamd.config import Config, DatasetConfig
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.frame import Frame
-from gtsam_mamd.data.sequence import Sequence
+from gtsam_mamd.data.sequence import FrameSequence
 from gtsam_mamd.errors import ConfigError, DataError
 
 
@@ -177,7 +177,7 @@ def preprocess(frame: Frame, cfg: Optional[DatasetConfig] = None,
     return replace(frame, rgb=out_rgb, depth=out_depth, camera=tf.camera(camera), encoding=None), tf
 
 
-def network_frames(sequence: Sequence, cfg: Config) -> Iterator[tuple[Frame, PreprocessTransform]]:
+def network_frames(sequence: FrameSequence, cfg: Config) -> Iterator[tuple[Frame, PreprocessTransform]]:
     """A sequence's frames preprocessed as MASt3R-SLAM does under run configuration ``cfg``.
 
     Undistorts in calibrated mode (``cfg.use_calib``) and always for ``always_undistort``

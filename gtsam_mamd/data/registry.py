@@ -26,7 +26,7 @@ import yaml
 from gtsam_mamd import CONFIG_DIR, REPO_ROOT
 from gtsam_mamd.config import DatasetConfig
 from gtsam_mamd.data.loaders import FORMATS, LoaderOptions, detect_format, open_source, parse_options
-from gtsam_mamd.data.sequence import Selection, Sequence
+from gtsam_mamd.data.sequence import FrameSequence, Selection
 from gtsam_mamd.errors import ConfigError, DataError
 
 REGISTRY_PATH = CONFIG_DIR / "sequences.yaml"
@@ -189,7 +189,7 @@ def resolve_sequence(name_or_path: Union[str, Path], data_root: Optional[Union[s
                         dataset=path.name, root_hint="a path given directly")
 
 
-def open_sequence(spec: SequenceSpec, cfg: Optional[DatasetConfig] = None) -> Sequence:
+def open_sequence(spec: SequenceSpec, cfg: Optional[DatasetConfig] = None) -> FrameSequence:
     """Open a resolved sequence lazily, applying the frame range, limit, ``subsample`` and ``max_frames``.
 
     Raises:
@@ -203,7 +203,7 @@ def open_sequence(spec: SequenceSpec, cfg: Optional[DatasetConfig] = None) -> Se
     source = open_source(spec.path, spec.format, spec.options)
     selection = Selection(start=spec.start, stop=spec.stop, limit=spec.max_frames,
                           stride=cfg.subsample, max_frames=cfg.max_frames)
-    return Sequence(source, spec.name, spec.agent_id, selection)
+    return FrameSequence(source, spec.name, spec.agent_id, selection)
 
 
 def registered_sequences(registry: Union[str, Path] = REGISTRY_PATH) -> list[str]:

@@ -1,7 +1,7 @@
 """A lazily loaded sequence of frames: what every dataset loader returns.
 
 A loader describes the whole recording as a :class:`FrameSource` (file names, timestamps and
-ground-truth poses; no pixels). :class:`Sequence` selects frames from it (frame range, limit,
+ground-truth poses; no pixels). :class:`FrameSequence` selects frames from it (frame range, limit,
 stride) and reads each image only when it is asked for, so memory does not grow with the length
 of the sequence.
 """
@@ -33,7 +33,7 @@ def warn(message: str) -> None:
 
 
 @dataclass(frozen=True)
-class FrameRecord:
+class FrameFiles:
     """One frame on disk.
 
     Attributes:
@@ -87,9 +87,9 @@ class FrameSource(ABC):
 
 
 class FileSource(FrameSource):
-    """Frames stored as image files, listed by :class:`FrameRecord` s."""
+    """Frames stored as image files, listed by :class:`FrameFiles` s."""
 
-    def __init__(self, fmt: str, root: Path, camera: Camera, records: list[FrameRecord],
+    def __init__(self, fmt: str, root: Path, camera: Camera, records: list[FrameFiles],
                  depth_scale: Optional[float] = None, grey: bool = False, calibrated: bool = True,
                  always_undistort: bool = False):
         if not records:
@@ -239,7 +239,7 @@ class Selection:
         return ids
 
 
-class Sequence:
+class FrameSequence:
     """An ordered, lazily loaded selection of a recording's frames.
 
     ``len(seq)``, ``seq[i]`` (a :class:`Frame`, read from disk on each call) and iteration are
@@ -327,5 +327,5 @@ class Sequence:
                 np.array([T for _, T in pairs], dtype=np.float64).reshape(-1, 4, 4))
 
     def __repr__(self) -> str:
-        return (f"Sequence(name={self.name!r}, format={self.format!r}, agent_id={self.agent_id}, "
+        return (f"FrameSequence(name={self.name!r}, format={self.format!r}, agent_id={self.agent_id}, "
                 f"frames={len(self)}, path='{self.path}')")

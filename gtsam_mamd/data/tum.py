@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence, Union
 
@@ -68,3 +69,28 @@ def read_tum(path: Union[str, Path]) -> tuple[np.ndarray, np.ndarray]:
         stamps.append(vals[0])
         poses.append(from_tum(np.array(vals[1:4]), q / np.linalg.norm(q)))
     return np.array(stamps, dtype=np.float64), np.array(poses, dtype=np.float64).reshape(-1, 4, 4)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A trajectory: stamps (N,) in seconds and camera-to-world poses (N, 4, 4).
+
+    ``name`` (usually the file path) is used in error messages.
+    """
+
+    timestamps: np.ndarray
+    poses: np.ndarray
+    name: str = "trajectory"
+
+    @classmethod
+    def read(cls, path: Union[str, Path]) -> "Trajectory":
+        """Read a TUM file; raises :class:`DataError` naming the file when it is bad or empty."""
+        stamps, poses = read_tum(path)
+        if len(stamps) == 0:
+            raise DataError(f"{path}: the trajectory file holds no poses")
+        return cls(stamps, poses, str(path))
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(N, 3) camera centres in the world frame, metres (or the estimate's own unit)."""
+        return np.asarray(self.poses, dtype=np.float64)[:, :3, 3]

@@ -12,6 +12,9 @@ numbers we report must agree with it, so this module reproduces its rules exactl
   (the first of several equally near stamps wins), as evo's fallback does.
 
 ``offset`` is added to the estimate's stamps before matching (evo's ``--t_offset``).
+
+The loaders' per-image lookup of depth and poses is another rule
+(:func:`gtsam_mamd.data.associate.nearest_stamp`: every image is the query, whatever the lengths).
 """
 
 from __future__ import annotations

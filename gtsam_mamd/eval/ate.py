@@ -15,14 +15,13 @@ one scale. Per-agent errors under the joint transform are reported beside the ov
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Literal, Mapping, Optional, Sequence, Union
+from typing import Literal, Mapping, Optional, Sequence
 
 import numpy as np
 
 from factors.align import umeyama
 from factors.sim3 import act, scale
-from gtsam_mamd.data.tum import read_tum
+from gtsam_mamd.data.tum import Trajectory
 from gtsam_mamd.errors import DataError
 from gtsam_mamd.eval.associate import associate
 
@@ -30,31 +29,6 @@ Alignment = Literal["sim3", "se3", "none"]
 ALIGNMENTS: tuple[str, ...] = ("sim3", "se3", "none")
 #: evo's default ``--t_max_diff``, in seconds.
 MAX_DIFF = 0.01
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    """A trajectory: stamps (N,) in seconds and camera-to-world poses (N, 4, 4).
-
-    ``name`` (usually the file path) is used in error messages.
-    """
-
-    timestamps: np.ndarray
-    poses: np.ndarray
-    name: str = "trajectory"
-
-    @classmethod
-    def read(cls, path: Union[str, Path]) -> "Trajectory":
-        """Read a TUM file; raises :class:`DataError` naming the file when it is bad or empty."""
-        stamps, poses = read_tum(path)
-        if len(stamps) == 0:
-            raise DataError(f"{path}: the trajectory file holds no poses")
-        return cls(stamps, poses, str(path))
-
-    @property
-    def positions(self) -> np.ndarray:
-        """(N, 3) camera centres in the world frame, metres (or the estimate's own unit)."""
-        return np.asarray(self.poses, dtype=np.float64)[:, :3, 3]
 
 
 @dataclass(frozen=True)

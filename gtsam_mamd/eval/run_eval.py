@@ -1,17 +1,9 @@
 """Evaluate a run folder: one agent's submap, or the server's fused folder (``gtsam-mamd eval``).
 
-Run layouts (a local path or an fsspec URL):
-
-- **submap** (has ``manifest.json``, see :mod:`gtsam_mamd.submap.format`): ``keyframes.txt``,
-  ``trajectory.txt`` (all frames) and ``map.ply`` of one agent, in its own frame;
-- **fused** (has ``report.json`` or ``keyframes/``, written by :mod:`gtsam_mamd.server.fuse`):
-  ``keyframes/<agent>.txt`` and ``trajectories/<agent>.txt`` (all frames) in the global frame,
-  ``map.ply`` (the reference component's points; an optional per-vertex ``agent`` property is
-  the agent's index in the report's ``agents``), and ``report.json`` whose ``agents`` lists
-  ``{"name", "url"}`` per fused agent (the submap, for its manifest), ``skipped`` the submaps
-  left out (``{"url", "reason"}``), ``components`` the agent groups, ``timings`` the server's
-  per-stage seconds and ``wall_seconds`` its total. Without a report, the agents are the files
-  in ``keyframes/`` and their ground truth must be given with ``gt``.
+Run layouts (a local path or an fsspec URL), read by :func:`gtsam_mamd.server.format.open_run`:
+one agent's **submap** (:mod:`gtsam_mamd.submap.format`), in its own frame, or the server's
+**fused** folder (:mod:`gtsam_mamd.server.format`), in the global frame. A fused folder without a
+report has no manifests, so its agents' ground truth must be given with ``gt``.
 
 Ground truth: each agent's sequence is re-opened from its manifest (``sequence`` name, format,
 path; registered names resolved against ``data_root``) with the run's ``dataset.subsample`` and
@@ -33,9 +25,8 @@ the run folder: ``eval.json``, ``table.md``, ``trajectories.png`` and ``map.png`
 
 from __future__ import annotations
 
-import json
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Optional, Sequence, Union
 
@@ -43,11 +34,9 @@ import cv2
 import numpy as np
 
 from factors.sim3 import act
-from gtsam_mamd.config import DatasetConfig
-from gtsam_mamd.data.ply import read_ply
 from gtsam_mamd.data.preprocess import undistortion
 from gtsam_mamd.data.registry import SequenceSpec, open_sequence, resolve_sequence
-from gtsam_mamd.data.sequence import Sequence as FrameSequence
+from gtsam_mamd.data.sequence import FrameSequence
 from gtsam_mamd.errors import DataError, MamdError
 from gtsam_mamd.eval.associate import associate
 from gtsam_mamd.eval.ate import MAX_DIFF, Trajectory, evaluate_agents, joint_ate
@@ -56,11 +45,12 @@ from gtsam_mamd.eval.recon import backproject_depths, evaluate_reconstruction, r
 from gtsam_mamd.eval.results import eval_bytes, make_eval
 from gtsam_mamd.eval.runtime import runtime_table, summarize_runtime
 from gtsam_mamd.eval.tables import BASELINES_FILE, ate_table, load_baselines
-from gtsam_mamd.submap.format import MANIFEST
-from gtsam_mamd.submap.reader import read_manifest
+from gtsam_mamd.server.format import Run, RunAgent, open_run
+from gtsam_mamd.submap.format import Manifest
 from gtsam_mamd.submap.store import Store
 
-REPORT = "report.json"
+__all__ = ["GroundTruth", "Run", "RunAgent", "RunEvaluation", "evaluate_run", "locate_ground_truth", "open_run"]
+
 EVAL_JSON = "eval.json"
 TABLE_MD = "table.md"
 TRAJECTORIES_PNG = "trajectories.png"
@@ -69,39 +59,6 @@ MAP_PNG = "map.png"
 FIGURE_SIZE = (1200, 900)
 #: Voxel (metres) of the reference and estimated clouds.
 RECON_VOXEL = 0.01
-
-
-@dataclass
-class RunAgent:
-    """One agent of a run: its estimates (in the run's frame) and, when known, its manifest."""
-
-    name: str
-    keyframes: Trajectory
-    frames: Optional[Trajectory]
-    manifest: Optional[dict]
-
-
-@dataclass
-class Run:
-    """A run folder's content.
-
-    Attributes:
-        url: the folder.
-        layout: ``"submap"`` or ``"fused"``.
-        agents: name -> agent, in the run's order.
-        map_xyz: (N, 3) map points in the run's frame, or None without ``map.ply``.
-        map_labels: (N,) agent index of each point (into ``agents``' order), or None.
-        report: the fused run's ``report.json``.
-        skipped: submap URL (or agent name) -> why the server (or the evaluation) left it out.
-    """
-
-    url: str
-    layout: str
-    agents: dict[str, RunAgent]
-    map_xyz: Optional[np.ndarray] = None
-    map_labels: Optional[np.ndarray] = None
-    report: Optional[dict] = None
-    skipped: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -123,126 +80,13 @@ class RunEvaluation:
     files: dict[str, str]
 
 
-def _local(store: Store, rel: str, tmp: Path) -> Path:
-    """A local path holding ``rel`` of ``store`` (copied into ``tmp`` for remote stores)."""
-    if store.local:
-        return Path(store.path(rel))
-    path = tmp / rel.replace("/", "__")
-    path.write_bytes(store.read_bytes(rel))
-    return path
-
-
-def _trajectory(store: Store, rel: str, tmp: Path) -> Trajectory:
-    if not store.exists(rel):
-        raise DataError(f"{store.url}: {rel} not found")
-    t = Trajectory.read(_local(store, rel, tmp))
-    return Trajectory(t.timestamps, t.poses, f"{store.url.rstrip('/')}/{rel}")
-
-
-def _json(store: Store, rel: str) -> dict:
-    try:
-        doc = json.loads(store.read_bytes(rel))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"{store.url}/{rel}: not valid JSON ({exc})") from None
-    if not isinstance(doc, dict):
-        raise DataError(f"{store.url}/{rel}: expected a JSON object")
-    return doc
-
-
-def _map(store: Store, tmp: Path, n_agents: int) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
-    if not store.exists("map.ply"):
-        return None, None
-    ply = read_ply(_local(store, "map.ply", tmp))
-    labels = ply.get("agent")
-    if labels is None:
-        return ply["xyz"], None
-    labels = np.asarray(labels).astype(np.int64)
-    if len(labels) and (labels.min() < 0 or labels.max() >= n_agents):
-        raise DataError(f"{store.url}/map.ply: agent labels span {labels.min()}..{labels.max()} but the run "
-                        f"has {n_agents} agents")
-    return ply["xyz"], labels
-
-
-def _report_agents(report: dict, where: str) -> dict[str, dict]:
-    """The report's agents as name -> entry (``{"name", "url", ...}``), in the report's order."""
-    agents = report.get("agents")
-    try:
-        return {str(a["name"]): a for a in agents}
-    except (KeyError, TypeError):
-        raise DataError(f"{where}: 'agents' must list entries with a 'name'") from None
-
-
-def _entry_manifest(entry: dict) -> Optional[dict]:
-    """The manifest of a report entry's submap (``url``), or None when it cannot be read."""
-    url = entry.get("url")
-    if not isinstance(url, str):
-        return None
-    try:
-        return read_manifest(url)
-    except MamdError:
-        return None
-
-
-def open_run(url: Union[str, Path]) -> Run:
-    """Read a run folder (a submap or a fused folder, see the module docstring).
-
-    Raises:
-        DataError: no such folder, a folder of neither layout, or no agent with a keyframe trajectory.
-    """
-    store = Store(url)
-    if not store.exists():
-        raise DataError(f"run folder not found: {store.url}")
-    with tempfile.TemporaryDirectory() as tmpdir:
-        tmp = Path(tmpdir)
-        if store.exists(MANIFEST):
-            manifest = read_manifest(store.url)
-            name = str((manifest.get("agent") or {}).get("name") or Path(store.root).name)
-            frames = _trajectory(store, "trajectory.txt", tmp) if store.exists("trajectory.txt") else None
-            agent = RunAgent(name, _trajectory(store, "keyframes.txt", tmp), frames, manifest)
-            xyz, _ = _map(store, tmp, 1)
-            return Run(store.url, "submap", {name: agent}, xyz, None if xyz is None else np.zeros(len(xyz), np.int64))
-        if not (store.exists(REPORT) or store.exists("keyframes")):
-            raise DataError(f"{store.url}: not a run folder: neither a submap ({MANIFEST}) nor a fused run "
-                            f"({REPORT} or keyframes/)")
-        report = _json(store, REPORT) if store.exists(REPORT) else None
-        if report is not None:
-            entries = _report_agents(report, f"{store.url}/{REPORT}")
-        else:
-            entries = {n[:-len(".txt")]: {} for n in store.listdir("keyframes") if n.endswith(".txt")}
-        agents = {}
-        skipped = {str(s.get("url")): str(s.get("reason")) for s in (report or {}).get("skipped") or []
-                   if isinstance(s, dict)}
-        for name, entry in entries.items():
-            if not store.exists(f"keyframes/{name}.txt"):
-                skipped[name] = f"no keyframes/{name}.txt in the run"
-                continue
-            frames_rel = f"trajectories/{name}.txt"
-            frames = _trajectory(store, frames_rel, tmp) if store.exists(frames_rel) else None
-            agents[name] = RunAgent(name, _trajectory(store, f"keyframes/{name}.txt", tmp), frames,
-                                    _entry_manifest(entry))
-        if not agents:
-            raise DataError(f"{store.url}: no agent has a keyframe trajectory (keyframes/<agent>.txt)"
-                            + (f"; left out: {skipped}" if skipped else ""))
-        xyz, labels = _map(store, tmp, len(entries))
-        if labels is not None:  # labels index the report's agents; renumber to the evaluated ones
-            order = {name: k for k, name in enumerate(entries)}
-            remap = np.full(len(entries), -1, dtype=np.int64)
-            for k, name in enumerate(agents):
-                remap[order[name]] = k
-            keep = remap[labels] >= 0
-            xyz, labels = xyz[keep], remap[labels[keep]]
-        return Run(store.url, "fused", agents, xyz, labels, report, skipped)
-
-
-def _open_agent_sequence(manifest: dict, data_root: Optional[Union[str, Path]]) -> tuple[SequenceSpec, FrameSequence]:
-    seq = manifest.get("sequence")
-    if not isinstance(seq, dict) or not (seq.get("name") or seq.get("path")):
+def _open_agent_sequence(manifest: Manifest, data_root: Optional[Union[str, Path]]
+                         ) -> tuple[SequenceSpec, FrameSequence]:
+    seq = manifest.sequence
+    if seq is None or not (seq.name or seq.path):
         raise DataError("its manifest names no sequence")
-    key = seq["name"] if seq.get("registered") else seq.get("path")
-    spec = resolve_sequence(key, data_root=data_root, fmt=seq.get("format"))
-    ds = (manifest.get("config") or {}).get("dataset") or {}
-    cfg = DatasetConfig(subsample=int(ds.get("subsample") or 1), max_frames=ds.get("max_frames"))
-    return spec, open_sequence(spec, cfg)
+    spec = resolve_sequence(seq.name if seq.registered else seq.path, data_root=data_root, fmt=seq.format)
+    return spec, open_sequence(spec, manifest.config.dataset)
 
 
 def locate_ground_truth(agent: RunAgent, data_root: Optional[Union[str, Path]] = None,
@@ -396,13 +240,12 @@ def _runtime(run: Run) -> Optional[dict]:
         m = agent.manifest
         if m is None:
             continue
-        records[name] = {"timings": m.get("timings"), "frames": (m.get("counts") or {}).get("frames"),
-                         "seconds": m.get("wall_seconds")}
+        records[name] = {"timings": m.timings, "frames": m.counts.frames, "seconds": m.wall_seconds}
     if not records:
         return None
     summary = summarize_runtime(records)
     for name in records:
-        summary["per_agent"][name]["fps_excluding_network"] = run.agents[name].manifest.get("fps_excluding_network")
+        summary["per_agent"][name]["fps_excluding_network"] = run.agents[name].manifest.fps_excluding_network
     timings = (run.report or {}).get("timings")
     if isinstance(timings, dict) and timings:
         seconds = (run.report or {}).get("seconds", (run.report or {}).get("wall_seconds"))
@@ -474,7 +317,7 @@ def _write_png(store: Store, rel: str, draw) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         path = draw(Path(tmp) / rel)
         store.write_bytes(rel, Path(path).read_bytes())
-    return f"{store.url.rstrip('/')}/{rel}"
+    return store.url_of(rel)
 
 
 def evaluate_run(run: Union[str, Path], out: Optional[Union[str, Path]] = None,
@@ -540,7 +383,7 @@ def evaluate_run(run: Union[str, Path], out: Optional[Union[str, Path]] = None,
                 size=FIGURE_SIZE, title=f"{scene}: map coloured by agent"))
     table = run_markdown(doc, baselines_file)
     store.write_bytes(TABLE_MD, table.encode())
-    files["table"] = f"{store.url.rstrip('/')}/{TABLE_MD}"
+    files["table"] = store.url_of(TABLE_MD)
     store.write_bytes(EVAL_JSON, eval_bytes(doc))
-    files["eval"] = f"{store.url.rstrip('/')}/{EVAL_JSON}"
+    files["eval"] = store.url_of(EVAL_JSON)
     return RunEvaluation(doc, table, files)

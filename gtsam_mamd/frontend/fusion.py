@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import get_args
 
 import torch
 
-FILTERING_MODES = ("weighted_pointmap", "weighted_spherical", "best_score", "first", "recent", "indep_conf")
+from gtsam_mamd.config import FilteringMode
+
+FILTERING_MODES: tuple[str, ...] = get_args(FilteringMode)
 
 
 def _to_spherical(X: torch.Tensor) -> torch.Tensor:

@@ -6,9 +6,10 @@ One call of :meth:`FrameTracker.track` processes frame f against the current key
    ``X_kf, C_kf, D_kf, Q_kf`` (the keyframe's points seen from f);
 2. projective matching gives, for every keyframe pixel n, the frame pixel ``idx_f2k[n]``;
 3. the match confidence is ``q_n = sqrt(Q_ff[idx_f2k[n]] Q_kf[n])``;
-4. ``T_kf`` (frame camera in keyframe camera) minimises the ray + distance residual of
-   ``X_ff[idx_f2k]`` against the keyframe's fused ``X~_k`` (or pixel + log-depth when calibrated),
-   over SE(3) only when the scale is fixed (metric priors);
+4. ``T_kf`` (frame camera in keyframe camera) minimises the run's residual
+   (:class:`~gtsam_mamd.frontend.residual.ResidualModel`: ray + distance, or pixel + log-depth when
+   calibrated) of ``X_ff[idx_f2k]`` against the keyframe's fused ``X~_k``, over SE(3) only when the
+   scale is fixed (metric priors);
 5. the keyframe's canonical map fuses ``T_kf X_kf`` with confidence ``C_kf``;
 6. the keyframe rule decides whether f becomes the next keyframe.
 
@@ -31,10 +32,11 @@ import torch
 from factors import sim3
 from gtsam_mamd.config import MatchingConfig, TrackingConfig
 from gtsam_mamd.data.frame import Frame
-from gtsam_mamd.frontend.geometry import constrain_to_rays, pixel_grid
+from gtsam_mamd.frontend.geometry import pixel_grid
 from gtsam_mamd.frontend.keyframes import Keyframe, is_new_keyframe, keyframe_fractions
 from gtsam_mamd.frontend.matching import match
 from gtsam_mamd.frontend.pose import pixel_residual_fn, ray_residual_fn, solve_pose
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.timing import StageTimer
 
@@ -78,15 +80,14 @@ class TrackResult:
 
 
 class FrameTracker:
-    """Tracks frames against the current keyframe with a :class:`PointmapPrior`."""
+    """Tracks frames against the current keyframe with a :class:`PointmapPrior` and the run's residual model."""
 
     def __init__(self, prior: PointmapPrior, tracking: TrackingConfig, matching: MatchingConfig,
-                 use_calib: bool = False, timer: Optional[StageTimer] = None, fix_scale: bool = False):
+                 model: ResidualModel, timer: Optional[StageTimer] = None):
         self.prior = prior
-        self.fix_scale = fix_scale
         self.cfg = tracking
         self.matching = matching
-        self.use_calib = use_calib
+        self.model = model
         self.timer = timer or StageTimer()
         self.idx_init: Optional[torch.Tensor] = None
 
@@ -111,7 +112,7 @@ class FrameTracker:
                             self.idx_init, self.matching)
             idx, valid_match = res.idx[0], res.valid[0]
             self.idx_init = res.idx
-            X_ff = (constrain_to_rays(pred.X_ii, frame.camera.K) if self.use_calib else pred.X_ii).reshape(-1, 3)
+            X_ff = self.model.points(pred.X_ii, frame.camera.K).reshape(-1, 3)
             q = torch.sqrt(pred.Q_ii.reshape(-1)[idx] * pred.Q_ji.reshape(-1))
             C_f = pred.C_ii.reshape(-1)[idx]
             C_k = keyframe.pointmap.C_mean.reshape(-1)
@@ -125,7 +126,7 @@ class FrameTracker:
                 sqrt_q = torch.where(valid_opt, torch.sqrt(q), torch.zeros_like(q))
                 residual = self._residual(frame, keyframe, X_ff[idx], sqrt_q)
                 sol = solve_pose(residual, T_start, cfg.huber, cfg.max_iters, cfg.rel_error, cfg.delta_norm,
-                                 dtype=X_ff.dtype, device=X_ff.device, fix_scale=self.fix_scale)
+                                 dtype=X_ff.dtype, device=X_ff.device, fix_scale=self.model.fix_scale)
             if not sol.ok:
                 return TrackResult(False, "singular tracking system", keyframe.T_wc @ T_kf, T_kf, match_frac,
                                    idx_f2k=idx)
@@ -147,12 +148,11 @@ class FrameTracker:
     def _residual(self, frame: Frame, keyframe: Keyframe, X_f: torch.Tensor, sqrt_q: torch.Tensor):
         """Residual of the matched frame points ``X_f`` (N, 3) (on their rays when calibrated)."""
         cfg = self.cfg
-        X_k = keyframe.pointmap.X
-        if not self.use_calib:
-            return ray_residual_fn(X_k.reshape(-1, 3), X_f, sqrt_q, cfg.sigma_ray, cfg.sigma_dist)
         K = torch.as_tensor(frame.camera.K, dtype=X_f.dtype, device=X_f.device)
+        X_k = self.model.points(keyframe.pointmap.X, K).reshape(-1, 3)
+        if not self.model.calibrated:
+            return ray_residual_fn(X_k, X_f, sqrt_q, cfg.sigma_ray, cfg.sigma_dist)
         H, W = frame.shape
-        X_k = constrain_to_rays(X_k, K).reshape(-1, 3)
         z_k = X_k[:, 2]
         ok = z_k > cfg.depth_eps
         logz = torch.log(torch.where(ok, z_k, torch.ones_like(z_k)))

@@ -3,9 +3,10 @@
 Each stored edge gives two directed sets of dense residuals on the keyframes' *current* fused
 canonical pointmaps (spec §8.1): (i <- j) for every pixel k of j with ``m = idx_i2j[k]``, and
 (j <- i) symmetrically. Each set becomes one compressed :class:`factors.RayFactor` (or
-:class:`factors.PixelDepthFactor` when calibrated) in an ordinary ``gtsam.NonlinearFactorGraph``,
-next to ``gtsam.NonlinearEqualitySimilarity3`` constraints that fix the gauge keyframes in all
-seven degrees of freedom. With ``fix_scale`` (metric priors) every other keyframe also gets a
+:class:`factors.PixelDepthFactor` when the :class:`~gtsam_mamd.frontend.residual.ResidualModel` is
+calibrated) in an ordinary ``gtsam.NonlinearFactorGraph``, next to
+``gtsam.NonlinearEqualitySimilarity3`` constraints that fix the gauge keyframes in all seven degrees
+of freedom. With the model's ``fix_scale`` (metric priors) every other keyframe also gets a
 ``gtsam.PriorFactorSimilarity3`` that holds its log-scale at 0 (sigma :data:`SCALE_SIGMA`) and leaves
 rotation and translation free (sigma :data:`FREE_SIGMA`). The graph is rebuilt for every solve, because the canonical pointmaps
 keep changing as frames are fused; Levenberg-Marquardt then runs from the current poses.
@@ -23,7 +24,7 @@ import torch
 from factors import PixelDepthFactor, RayFactor, sim3
 from factors.dense_factor import DenseMatchFactor
 from gtsam_mamd.config import LocalOptConfig
-from gtsam_mamd.frontend.geometry import constrain_to_rays
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.graph.edges import Edge
 
@@ -44,29 +45,25 @@ def factor_dtype(device: torch.device) -> torch.dtype:
 
 
 def _directed_factor(key_t: int, key_s: int, kf_t: Keyframe, kf_s: Keyframe, idx_t2s: torch.Tensor,
-                     valid_s: torch.Tensor, Q_s: torch.Tensor, cfg: LocalOptConfig, use_calib: bool,
+                     valid_s: torch.Tensor, Q_s: torch.Tensor, cfg: LocalOptConfig, model: ResidualModel,
                      weight: float) -> Optional[DenseMatchFactor]:
     """Residuals of the source keyframe's pixels against the target keyframe (target <- source)."""
     stride = max(1, int(cfg.pixel_stride))
     H_s, W_s = kf_s.frame.shape
     k = torch.arange(H_s * W_s, device=idx_t2s.device).reshape(H_s, W_s)[::stride, ::stride].reshape(-1)
     m = idx_t2s.long()[k]
-    X_t_map, X_s_map = kf_t.pointmap.X, kf_s.pointmap.X
-    if use_calib:
-        X_t_map = constrain_to_rays(X_t_map, kf_t.frame.camera.K)
-        X_s_map = constrain_to_rays(X_s_map, kf_s.frame.camera.K)
-    X_t = X_t_map.reshape(-1, 3)[m]
-    X_s = X_s_map.reshape(-1, 3)[k]
+    X_t = model.points(kf_t.pointmap.X, kf_t.frame.camera.K).reshape(-1, 3)[m]
+    X_s = model.points(kf_s.pointmap.X, kf_s.frame.camera.K).reshape(-1, 3)[k]
     ok = (valid_s[k] & (kf_t.pointmap.C_mean.reshape(-1)[m] > cfg.C_conf)
           & (kf_s.pointmap.C_mean.reshape(-1)[k] > cfg.C_conf))
-    if use_calib:
+    if model.calibrated:
         ok &= (X_t[:, 2] > cfg.depth_eps) & (X_s[:, 2] > cfg.depth_eps)
     if int(ok.sum()) < MIN_FACTOR_MATCHES:
         return None
     device = X_t.device
     dtype = factor_dtype(device)
     q = Q_s[k][ok].to(dtype)
-    if not use_calib:
+    if not model.calibrated:
         return RayFactor(key_t, key_s, X_t[ok].to(dtype), X_s[ok].to(dtype), q, cfg.sigma_ray, cfg.sigma_dist,
                          cfg.huber, weight=weight, dtype=dtype, device=device)
     H_t, W_t = kf_t.frame.shape
@@ -78,10 +75,10 @@ def _directed_factor(key_t: int, key_s: int, kf_t: Keyframe, kf_s: Keyframe, idx
 
 
 def edge_factors(edge: Edge, kf_i: Keyframe, kf_j: Keyframe, key_i: int, key_j: int, cfg: LocalOptConfig,
-                 use_calib: bool = False, weight: float = 1.0) -> list[DenseMatchFactor]:
+                 model: ResidualModel, weight: float = 1.0) -> list[DenseMatchFactor]:
     """The (up to) two directed factors of an edge: (i <- j) and (j <- i)."""
-    out = [_directed_factor(key_i, key_j, kf_i, kf_j, edge.idx_i2j, edge.valid_j, edge.Q_j, cfg, use_calib, weight),
-           _directed_factor(key_j, key_i, kf_j, kf_i, edge.idx_j2i, edge.valid_i, edge.Q_i, cfg, use_calib, weight)]
+    out = [_directed_factor(key_i, key_j, kf_i, kf_j, edge.idx_i2j, edge.valid_j, edge.Q_j, cfg, model, weight),
+           _directed_factor(key_j, key_i, kf_j, kf_i, edge.idx_j2i, edge.valid_i, edge.Q_i, cfg, model, weight)]
     return [f for f in out if f is not None]
 
 
@@ -107,10 +104,10 @@ class GraphSolution:
 
 
 def optimize_keyframes(keyframes: Mapping[int, Keyframe], edges: Iterable[Edge], fixed: Iterable[int],
-                       cfg: LocalOptConfig, use_calib: bool = False,
+                       cfg: LocalOptConfig, model: ResidualModel,
                        weights: Optional[Mapping[tuple[int, int], float]] = None,
                        initial: Optional[Mapping[int, np.ndarray]] = None,
-                       edge_stats: bool = False, fix_scale: bool = False) -> GraphSolution:
+                       edge_stats: bool = False) -> GraphSolution:
     """Optimise the poses of keyframes connected by edges.
 
     Args:
@@ -118,10 +115,10 @@ def optimize_keyframes(keyframes: Mapping[int, Keyframe], edges: Iterable[Edge],
         edges: the graph's edges; only edges between nodes of ``keyframes`` are used.
         fixed: node ids held fixed in all 7 DOF (the gauge).
         cfg: sigmas, robust threshold, validity thresholds, ``pixel_stride`` and ``max_iters``.
+        model: the run's residual model; with ``fix_scale`` every free keyframe is held at unit scale.
         weights: optional per-edge factor weights (for graduated non-convexity); default 1.
         initial: optional node id -> initial pose overriding ``keyframes[id].T_wc``.
         edge_stats: also compute each edge's final cost and inlier fraction.
-        fix_scale: hold every keyframe at unit scale (metric priors: depth in metres).
 
     Returns:
         a :class:`GraphSolution`; keyframes are not modified.
@@ -137,7 +134,7 @@ def optimize_keyframes(keyframes: Mapping[int, Keyframe], edges: Iterable[Edge],
         if e.i not in keyframes or e.j not in keyframes:
             continue
         w = float(weights.get((e.i, e.j), 1.0))
-        fs = edge_factors(e, keyframes[e.i], keyframes[e.j], e.i, e.j, cfg, use_calib, weight=w)
+        fs = edge_factors(e, keyframes[e.i], keyframes[e.j], e.i, e.j, cfg, model, weight=w)
         per_edge[(e.i, e.j)] = fs
         for f in fs:
             graph.add(f)
@@ -147,7 +144,7 @@ def optimize_keyframes(keyframes: Mapping[int, Keyframe], edges: Iterable[Edge],
         values.insert(node, sim3.to_gtsam(T))
         if node in fixed:
             graph.add(gtsam.NonlinearEqualitySimilarity3(node, sim3.to_gtsam(T)))
-        elif fix_scale:
+        elif model.fix_scale:
             R, t, _ = sim3.decompose(T)
             graph.add(gtsam.PriorFactorSimilarity3(node, sim3.to_gtsam(sim3.make(R, t)), _UNIT_SCALE))
     error_before = graph.error(values)

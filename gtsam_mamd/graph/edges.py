@@ -17,6 +17,7 @@ import torch
 from gtsam_mamd.config import MatchingConfig
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.frontend.matching import match
+from gtsam_mamd.kinds import EdgeKind
 from gtsam_mamd.prior.base import PairPrediction, PointmapPrior
 
 
@@ -30,8 +31,7 @@ class Edge:
         valid_j: (H_j*W_j,) bool, the match is geometrically valid and ``Q_j > Q_conf``.
         Q_j: (H_j*W_j,) float16 match confidence ``sqrt(Q_ii[idx_i2j] Q_ji)``.
         idx_j2i, valid_i, Q_i: the same from i's pixels into j.
-        kind: ``"sequential"`` (consecutive keyframes), ``"loop"`` (retrieved, same agent) or
-            ``"inter"`` (between agents).
+        kind: what the edge connects.
     """
 
     i: int
@@ -42,7 +42,7 @@ class Edge:
     idx_j2i: torch.Tensor
     valid_i: torch.Tensor
     Q_i: torch.Tensor
-    kind: str = "sequential"
+    kind: EdgeKind = EdgeKind.SEQUENTIAL
 
     @property
     def match_fracs(self) -> tuple[float, float]:
@@ -69,21 +69,21 @@ def _directions(pred_ij: PairPrediction, pred_ji: PairPrediction):
 
 def match_pairs(prior: PointmapPrior, pairs: Sequence[tuple[Keyframe, Keyframe]], Q_conf: float,
                 matching: MatchingConfig, guesses: Optional[Sequence[Optional[np.ndarray]]] = None,
-                kinds: Optional[Sequence[str]] = None, batch: int = 8) -> list[Edge]:
+                kinds: Optional[Sequence[EdgeKind]] = None, batch: int = 8) -> list[Edge]:
     """Decode and match keyframe pairs in batches.
 
     Args:
         pairs: (keyframe i, keyframe j) pairs; their ``id`` become the edge's node ids.
         Q_conf: minimum match confidence of a valid match.
         guesses: optional per-pair (4, 4) guesses of camera j in camera i, for priors that need one.
-        kinds: per-pair edge kind (default ``"sequential"``).
+        kinds: per-pair edge kind (default sequential).
         batch: pairs decoded and matched per batch.
 
     Returns:
         one :class:`Edge` per pair, in order (acceptance is the caller's decision).
     """
     guesses = list(guesses) if guesses is not None else [None] * len(pairs)
-    kinds = list(kinds) if kinds is not None else ["sequential"] * len(pairs)
+    kinds = list(kinds) if kinds is not None else [EdgeKind.SEQUENTIAL] * len(pairs)
     edges: list[Edge] = []
     for start in range(0, len(pairs), batch):
         chunk = pairs[start:start + batch]

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+from gtsam_mamd.config import prior_overrides
 from gtsam_mamd.data.registry import find_data_root
 from gtsam_mamd.pipeline.jobs import RunOptions
 from gtsam_mamd.pipeline.run import PipelineResult, run_pipeline
@@ -90,8 +91,7 @@ def run_demo(out: str, quick: bool = False, prior: Optional[str] = None, checkpo
     log(f"demo: {AGENTS} agents x {s.frames} frames at {s.size[0]}x{s.size[1]} from {seqs[0].parent}")
     cpu = (device or ("cuda" if _cuda() else "cpu")) == "cpu"
     overrides = (f"dataset.img_size={s.img_size}",) + (CPU_OVERRIDES if cpu else ())
-    opts = RunOptions(prior=name, checkpoint=checkpoint, overrides=overrides,
-                      data_root=str(root), device=device)
+    opts = RunOptions(overrides=overrides + prior_overrides(name, checkpoint, device), data_root=str(root))
     res = run_pipeline([str(p) for p in seqs], out, opts, workers=workers, fmt="replica_multiagent")
     doc = json.loads(Store(res.fused).read_bytes("eval.json")) if res.fused else None
     return res, (checks(doc, quick) if doc else [("fusion", False, "no fused map")])

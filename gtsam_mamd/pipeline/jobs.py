@@ -13,28 +13,35 @@ import os
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
+
+if TYPE_CHECKING:
+    from gtsam_mamd.config import Config
 
 
 @dataclass
 class RunOptions:
-    """Options shared by every agent of a run (the ``--prior`` ... ``--seed`` flags)."""
+    """Options shared by every agent of a run: its configuration (the prior is its ``prior``
+    section; the ``--prior`` ... ``--seed`` flags are ``overrides``, see
+    :func:`gtsam_mamd.config.prior_overrides`), the data and the agents' start and publishing."""
 
-    prior: str = "mast3r"
-    checkpoint: Optional[str] = None
     config: Optional[str] = None
     overrides: tuple[str, ...] = ()
     calib: bool = False
     data_root: Optional[str] = None
-    device: Optional[str] = None
-    seed: int = 0
     init_from_gt: bool = False
     publish_every: int = 0
+
+    def load_config(self) -> "Config":
+        """The run configuration (raises ConfigError naming the file or override)."""
+        from gtsam_mamd.config import load_config
+
+        return load_config(self.config, self.overrides, calib=self.calib)
 
     @property
     def needs_gpu(self) -> bool:
         """Whether the prior runs a network, so that an agent should get a GPU when there is one."""
-        return self.prior == "mast3r"
+        return self.load_config().prior.name == "mast3r"
 
 
 @dataclass
@@ -108,7 +115,6 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
     import torch
 
     from gtsam_mamd.agent.run import run_agent
-    from gtsam_mamd.config import load_config
     from gtsam_mamd.data.registry import resolve_sequence
     from gtsam_mamd.errors import MamdError
     from gtsam_mamd.prior import make_prior
@@ -118,9 +124,9 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
     t0 = time.perf_counter()
     base = dict(seq=job.seq, out=job.out, agent_id=job.agent_id, host=socket.gethostname())
     try:
-        cfg = load_config(opts.config, opts.overrides, calib=opts.calib)
+        cfg = opts.load_config()
         spec = resolve_sequence(job.seq, data_root=opts.data_root, fmt=job.fmt)
-        prior = make_prior(opts.prior, checkpoint=opts.checkpoint, device=opts.device, seed=opts.seed)
+        prior = make_prior(cfg)
         run = run_agent(spec, job.out, prior, cfg, agent_id=job.agent_id, progress=False,
                         publish_every=opts.publish_every, init_from_gt=opts.init_from_gt)
     except MamdError as exc:
@@ -130,5 +136,5 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
         return AgentOutcome(ok=False, error=f"{type(exc).__name__}: {exc} ({where.filename}:{where.lineno})",
                             wall_s=time.perf_counter() - t0, **base)
     m = run.manifest
-    return AgentOutcome(ok=True, counts=m["counts"], fps=m["fps"], wall_s=time.perf_counter() - t0,
+    return AgentOutcome(ok=True, counts=asdict(m.counts), fps=m.fps, wall_s=time.perf_counter() - t0,
                         device=str(prior.device), **base)

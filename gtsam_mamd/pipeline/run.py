@@ -59,12 +59,11 @@ def agent_jobs(seqs: Sequence[str], out: str, options: RunOptions, fmt: Optional
 def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOptions, shared_origin: bool = False,
                       evaluate: bool = True) -> dict:
     """The server step and the evaluation on the submaps the agents published (any that exist)."""
-    from gtsam_mamd.config import load_config
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
 
-    cfg = load_config(options.config, options.overrides, calib=options.calib)
-    prior = make_prior(options.prior, checkpoint=options.checkpoint, device=options.device, seed=options.seed)
+    cfg = options.load_config()
+    prior = make_prior(cfg)
     fused = Store(out).child("fused").url
     published = [o.out for o in outcomes if Store(o.out).exists(MANIFEST)]
     if not published:

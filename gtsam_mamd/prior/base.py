@@ -93,6 +93,11 @@ class PointmapPrior(ABC):
         ``fix_scale``) when given, else whether the prior is metric."""
         return self.capabilities.metric if setting is None else bool(setting)
 
+    def retrieval_threshold(self, setting: Optional[float] = None) -> float:
+        """The retrieval score below which a keyframe is no candidate: ``setting`` (the config's
+        ``retrieval.min_thresh`` or ``server.min_score``) when given, else :attr:`retrieval_min_score`."""
+        return self.retrieval_min_score if setting is None else float(setting)
+
     def encode(self, frame: Frame) -> Encoding:
         """The frame's encoding, computed on first use and cached on ``frame.encoding``."""
         if frame.encoding is None:

@@ -48,116 +48,18 @@ import torch
 
 from factors import sim3
 from factors.align import ransac_umeyama
+from gtsam_mamd.config import FAR_DEPTH, DenseAlignParams, DepthNoise, RegistrationParams
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.frame import Frame
-from gtsam_mamd.errors import ConfigError, DataError
+from gtsam_mamd.errors import DataError
 from gtsam_mamd.prior.base import Encoding, PairPrediction, PointmapPrior, PriorCapabilities
 
-#: Pixels without valid depth are placed this far along their ray (metres), with minimal confidence.
-FAR_DEPTH = 10.0
 #: Dimension of the SIFT descriptors.
 SIFT_DIM = 128
 #: Period (pixels) of the projective descriptors; their score falls monotonically out to half of it.
 DESC_PERIOD = 64.0
 #: The arrays of an encoding: what ``pair`` needs from a frame rebuilt from a submap.
 ENCODING_ARRAYS = ("depth", "keypoints", "descriptors", "points")
-
-
-@dataclass(frozen=True)
-class DepthNoise:
-    """The depth sensor's validity range, noise model ``sigma_z = a + b z^2`` and confidence scale.
-
-    Attributes:
-        a: noise at zero range, metres.
-        b: quadratic growth, metres per square metre.
-        min_depth, max_depth: valid depth range, metres (exclusive).
-        edge_rel: a pixel is at a discontinuity when its 3x3 depth range exceeds ``edge_rel z``.
-        C_floor, C_max: the confidence of valid pixels runs from ``C_max`` (z -> 0) to ``C_floor``.
-        C_edge, Q_edge: confidences at depth discontinuities.
-        Q_invalid: match confidence of pixels without depth (their ``C`` is 1, the minimum).
-        Q_conf: the downstream match threshold the confidences are scaled against.
-    """
-
-    a: float = 0.001
-    b: float = 0.002
-    min_depth: float = 0.1
-    max_depth: float = FAR_DEPTH
-    edge_rel: float = 0.05
-    C_floor: float = 3.0
-    C_max: float = 10.0
-    C_edge: float = 1.2
-    Q_edge: float = 0.2
-    Q_invalid: float = 0.1
-    Q_conf: float = 1.5
-
-    def __post_init__(self) -> None:
-        if not (self.a > 0 and self.b >= 0 and 0 <= self.min_depth < self.max_depth <= FAR_DEPTH):
-            raise ConfigError(f"rgbd depth noise: need a > 0, b >= 0 and 0 <= min_depth < max_depth <= {FAR_DEPTH}, "
-                              f"got a={self.a}, b={self.b}, min_depth={self.min_depth}, max_depth={self.max_depth}")
-        if not (1.0 <= self.C_edge < self.Q_conf < self.C_floor <= self.C_max):
-            raise ConfigError(f"rgbd depth noise: need 1 <= C_edge < Q_conf < C_floor <= C_max, got C_edge="
-                              f"{self.C_edge}, Q_conf={self.Q_conf}, C_floor={self.C_floor}, C_max={self.C_max}")
-        if not (0 < self.Q_invalid <= self.Q_edge and self.Q_edge * self.C_max < self.Q_conf ** 2):
-            raise ConfigError(f"rgbd depth noise: need 0 < Q_invalid <= Q_edge and Q_edge * C_max < Q_conf^2, "
-                              f"got Q_invalid={self.Q_invalid}, Q_edge={self.Q_edge}, C_max={self.C_max}")
-
-    def sigma(self, z: np.ndarray) -> np.ndarray:
-        """Axial depth noise (metres) at depths z (metres)."""
-        return self.a + self.b * z * z
-
-
-@dataclass(frozen=True)
-class RegistrationParams:
-    """Feature registration of a pair without a pose guess.
-
-    Attributes:
-        max_features: SIFT keypoints kept per image (strongest first).
-        contrast_threshold: SIFT's DoG contrast threshold; lower than OpenCV's 0.04 because
-            network-resolution images (256 px) of soft real colour otherwise keep ~30 keypoints.
-        retrieval_tokens: descriptors given to the retrieval index per image (the strongest).
-        ratio: Lowe's ratio test on RootSIFT distances (mutual nearest neighbours only).
-        inlier_rel: RANSAC inlier distance as a fraction of the point's range (depth noise grows with z).
-        iterations: RANSAC minimal samples.
-        min_inliers: fewest inliers for a successful registration.
-        min_spread: the inliers' second principal standard deviation must reach this (metres):
-            collinear inliers leave a rotation unconstrained.
-    """
-
-    max_features: int = 1000
-    contrast_threshold: float = 0.01
-    retrieval_tokens: int = 500
-    ratio: float = 0.8
-    inlier_rel: float = 0.02
-    iterations: int = 500
-    min_inliers: int = 12
-    min_spread: float = 0.05
-
-
-@dataclass(frozen=True)
-class DenseAlignParams:
-    """Dense RGB-D alignment that refines every pose guess (Open3D's hybrid photometric + depth odometry).
-
-    Attributes:
-        iterations: Gauss-Newton iterations per pyramid level, coarsest level last.
-        depth_diff_max: largest depth difference (metres) of a correspondence.
-        min_overlap: a refinement is accepted when at least this fraction of frame j's valid pixels
-            find a correspondence in frame i within ``depth_diff_max`` at the refined pose.
-        consistency_rel, consistency_gray: a pixel of j is confirmed by i (see
-            :meth:`RGBDPrior.consistency`) within this relative depth and this intensity (on [0, 1]).
-        good_consistency: a refined guess confirmed at least this much is taken without trying
-            the feature registration as a second hypothesis.
-        min_consistency: the best pose hypothesis must reach this, else the pair has no pose.
-        refined_margin: a dense refinement scoring within this fraction of the best hypothesis wins.
-    """
-
-    iterations: tuple[int, ...] = (20, 10, 5)
-    depth_diff_max: float = 0.07
-    min_overlap: float = 0.2
-    consistency_rel: float = 0.02
-    consistency_gray: float = 0.1
-    good_consistency: float = 0.6
-    min_consistency: float = 0.1
-    refined_margin: float = 0.03
 
 
 @dataclass
@@ -246,6 +148,8 @@ class RGBDPrior(PointmapPrior):
         registration: the feature registration used when a pair comes without a pose guess.
         dense: the dense alignment that refines every guess.
         seed: RANSAC seed, so registrations are reproducible.
+        Q_conf: the downstream match threshold the confidences are checked against
+            (:meth:`DepthNoise.check`; ``tracking.Q_conf`` and ``local_opt.Q_conf`` of the run).
     """
 
     name = "rgbd"
@@ -255,9 +159,11 @@ class RGBDPrior(PointmapPrior):
 
     def __init__(self, device: Optional[torch.device | str] = None, noise: DepthNoise = DepthNoise(),
                  registration: RegistrationParams = RegistrationParams(),
-                 dense: DenseAlignParams = DenseAlignParams(), seed: int = 0):
+                 dense: DenseAlignParams = DenseAlignParams(), seed: int = 0, Q_conf: float = 1.5):
         super().__init__(device)
+        noise.check(Q_conf)
         self.noise = noise
+        self.Q_conf = float(Q_conf)
         self.registration = registration
         self.dense = dense
         self.seed = int(seed)

@@ -20,44 +20,16 @@ Noise is a deterministic function of the pair and the seed, so runs are reproduc
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 import torch
 
 from factors import sim3
+from gtsam_mamd.config import FAR_DEPTH, SimulatedNoise
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.errors import DataError
 from gtsam_mamd.prior.base import Encoding, PairPrediction, PointmapPrior, PriorCapabilities
-
-#: Pixels without a surface (no depth) are placed this far away, with minimal confidence.
-FAR_DEPTH = 10.0
-
-
-@dataclass(frozen=True)
-class SimulatedNoise:
-    """Parameters of the simulated network's errors.
-
-    Attributes:
-        depth_noise: std of the multiplicative per-pixel depth error.
-        scale_sigma: std of the log of the per-pair scale.
-        outlier_frac: fraction of pixels with a gross error.
-        desc_dim: dimension of the local descriptors ``D``.
-        desc_length: length scale (m) of the descriptors' world-point features.
-        desc_noise: std of the descriptor noise (before normalisation).
-        retrieval_dim: dimension of the retrieval tokens (one per 16x16 patch).
-        retrieval_length: length scale (m) of the retrieval tokens' features.
-    """
-
-    depth_noise: float = 0.003
-    scale_sigma: float = 0.03
-    outlier_frac: float = 0.02
-    desc_dim: int = 24
-    desc_length: float = 0.03
-    desc_noise: float = 0.1
-    retrieval_dim: int = 64
-    retrieval_length: float = 0.5
 
 
 class SimulatedPrior(PointmapPrior):

@@ -5,7 +5,8 @@
   verification by the prior, and the pair cache;
 - :mod:`.align`: per-agent Sim(3) into the global frame (RANSAC Umeyama, spanning tree);
 - :mod:`.robust`: graduated down-weighting and rejection of false loops around the global solve;
-- :mod:`.fuse`: the orchestration and the outputs.
+- :mod:`.fuse`: the orchestration and the outputs;
+- :mod:`.format`: the fused folder's files, and :func:`~gtsam_mamd.server.format.open_run` to read a run.
 """
 
 from gtsam_mamd.server.fuse import FuseResult, fuse

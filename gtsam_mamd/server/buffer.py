@@ -1,7 +1,8 @@
 """The server's global keyframe buffer: every valid submap's keyframes under dense global ids.
 
-Each submap is read and verified (:func:`gtsam_mamd.submap.reader.read_submap`); one that is
-missing, incomplete, corrupted, made with another prior or otherwise unusable is recorded with its
+Each submap is read and verified (:func:`gtsam_mamd.submap.reader.read_submap`) and checked
+against the server's run (:func:`check_compatible`: prior, residual model, retrieval method, image
+size); one that is missing, incomplete, corrupted, made otherwise or unusable is recorded with its
 reason and left out, and the others are still loaded. Every keyframe is rebuilt as a
 :class:`~gtsam_mamd.frontend.keyframes.Keyframe` (network-resolution frame with the prior's stored
 encoding, agent-frame pose, canonical pointmap), so the shared graph builder and the matcher work on
@@ -14,18 +15,18 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Union
+from typing import Iterable, Optional, Union
 
 import numpy as np
 import torch
 
-from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.errors import MamdError, SubmapError
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.prior.base import PointmapPrior
-from gtsam_mamd.submap.format import SubmapData
+from gtsam_mamd.submap.format import Manifest, SubmapData
 from gtsam_mamd.submap.reader import read_submap
 
 #: (agent name, keyframe id): a keyframe's identity across runs of the server.
@@ -91,8 +92,7 @@ class GlobalBuffer:
 
 
 def _agent_name(data: SubmapData, url: str, taken: set[str]) -> str:
-    agent = data.manifest.get("agent") or {}
-    base = str(agent.get("name") or Path(url.rstrip("/")).name or "agent")
+    base = str(data.manifest.agent.name or Path(url.rstrip("/")).name or "agent")
     base = _UNSAFE.sub("_", base).strip("._") or "agent"
     name, n = base, 2
     while name in taken:
@@ -100,16 +100,36 @@ def _agent_name(data: SubmapData, url: str, taken: set[str]) -> str:
     return name
 
 
-def _check_usable(data: SubmapData, url: str, prior: PointmapPrior) -> None:
-    """Raise SubmapError when the server cannot use this submap with ``prior``."""
-    made_with = (data.manifest.get("prior") or {}).get("name")
-    if made_with != prior.name:
-        raise SubmapError(f"{url}: made with the '{made_with}' prior, but the server decodes with '{prior.name}'; "
-                          f"run fuse with --prior {made_with}")
+def check_compatible(manifest: Manifest, url: str, prior: PointmapPrior, model: ResidualModel,
+                     retrieval_method: str, image_size: Optional[tuple[int, int]] = None) -> None:
+    """Raise SubmapError, naming the submap and the field, when it was made otherwise than the server's run.
+
+    Args:
+        manifest: the submap's manifest.
+        prior: the prior the server decodes with.
+        model: the server's residual model (``use_calib`` and ``fix_scale``).
+        retrieval_method: the server's retrieval method.
+        image_size: (W, H) of the keyframes already loaded (the reference submap's), or None.
+    """
+    fields = [("prior", manifest.prior.name, prior.name, f"run fuse with --prior {manifest.prior.name}"),
+              ("use_calib", manifest.use_calib, model.calibrated, "fuse with the agents' configuration (--calib)"),
+              ("fix_scale", manifest.fix_scale, model.fix_scale, "fuse with the agents' configuration (fix_scale)"),
+              ("retrieval method", manifest.retrieval_method, retrieval_method, "fuse with the agents' configuration")]
+    for name, theirs, ours, hint in fields:
+        if theirs != ours:
+            raise SubmapError(f"{url}: {name} is {theirs!r} in this submap but {ours!r} in the fusion; {hint}")
+    if manifest.camera is None:
+        raise SubmapError(f"{url}: the manifest has no network-resolution camera")
+    size = manifest.camera.size
+    if image_size is not None and tuple(size) != tuple(image_size):
+        raise SubmapError(f"{url}: image size {size[0]}x{size[1]} differs from the reference submap's "
+                          f"{image_size[0]}x{image_size[1]}; run every agent with the same dataset.img_size")
+
+
+def _check_usable(data: SubmapData, url: str) -> None:
+    """Raise SubmapError when the submap's payload cannot be used."""
     if data.num_keyframes == 0:
         raise SubmapError(f"{url}: the submap holds no keyframes")
-    if not isinstance(data.manifest.get("camera"), dict):
-        raise SubmapError(f"{url}: the manifest has no network-resolution camera")
     K = data.num_keyframes
     for key, arr in data.encodings.items():
         if len(arr) != K:
@@ -118,7 +138,7 @@ def _check_usable(data: SubmapData, url: str, prior: PointmapPrior) -> None:
 
 def _keyframes(data: SubmapData, name: str, prior: PointmapPrior, first_gid: int) -> list[Keyframe]:
     """The submap's keyframes as :class:`Keyframe` objects whose ids are global ids from ``first_gid``."""
-    camera = Camera.from_dict(data.manifest["camera"])
+    camera = data.manifest.camera
     device = prior.device
     out = []
     for r in range(data.num_keyframes):
@@ -133,12 +153,15 @@ def _keyframes(data: SubmapData, name: str, prior: PointmapPrior, first_gid: int
     return out
 
 
-def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior) -> GlobalBuffer:
+def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior, model: ResidualModel,
+                retrieval_method: str) -> GlobalBuffer:
     """Read every submap into one global keyframe buffer.
 
     Args:
         urls: submap folders (paths or fsspec URLs), the reference agent first.
-        prior: the prior that will decode pairs; submaps made with another prior are skipped.
+        prior: the prior that will decode pairs.
+        model, retrieval_method: the server's residual model and retrieval method; submaps made
+            otherwise (or with another prior, or another image size than the first) are skipped.
 
     Returns:
         the buffer; unusable submaps are listed in ``skipped`` with the reason, never raised.
@@ -149,7 +172,9 @@ def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior) -
         url = os.fspath(raw)
         try:
             data = read_submap(url)
-            _check_usable(data, url, prior)
+            size = buf.agents[0].data.manifest.camera.size if buf.agents else None
+            check_compatible(data.manifest, url, prior, model, retrieval_method, size)
+            _check_usable(data, url)
             name = _agent_name(data, url, taken)
             kfs = _keyframes(data, name, prior, len(buf.keyframes))
         except MamdError as exc:

@@ -10,15 +10,9 @@ Stages (each timed in the report):
 5. ``graph``: one global graph of the shared builder's factors, gauge = the reference agent's first
    keyframe fixed in 7 DOF (and each further component's root), solved with graduated
    down-weighting of inconsistent edges (:mod:`.robust`).
-6. ``output``: written atomically through :class:`gtsam_mamd.submap.store.Store` (any fsspec URL)::
-
-       trajectories/<agent>.txt   every frame with a pose, TUM, global frame (``T_wk T_kf``)
-       keyframes/<agent>.txt      the fused keyframe poses, TUM
-       map.ply                    keyframe points of the reference component, property ``agent``
-       map_component<k>.ply       the points of each further component (own frame), if any
-       transforms.json            per-agent Sim(3) into the global frame
-       report.json                written last: loops per agent pair, rejected edges, residuals,
-                                  timings, skipped agents and components
+6. ``output``: the fused folder (:mod:`.format`), written atomically through
+   :class:`gtsam_mamd.submap.store.Store` (any fsspec URL); ``report.json`` last, with the loops per
+   agent pair, rejected edges, residuals, timings, skipped agents and components.
 """
 
 from __future__ import annotations
@@ -38,9 +32,12 @@ from gtsam_mamd.config import Config
 from gtsam_mamd.data.ply import ply_bytes
 from gtsam_mamd.data.tum import format_tum
 from gtsam_mamd.errors import SubmapError
+from gtsam_mamd.frontend.residual import ResidualModel
+from gtsam_mamd.kinds import EdgeKind, LoopStatus
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.server.align import Alignment, estimate_alignment
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey, load_buffer
+from gtsam_mamd.server.format import COMPONENT_PREFIX, REPORT, TRANSFORMS, component_map, keyframes_file, trajectory_file
 from gtsam_mamd.server.loops import PairCache, Verified, build_index, propose, verify
 from gtsam_mamd.server.robust import RobustResult, robust_optimize
 from gtsam_mamd.submap.store import Store
@@ -115,23 +112,23 @@ def _loop_report(buf: GlobalBuffer, verified: list[Verified], align_rejected: di
     records = []
     for v in verified:
         c = v.candidate
-        if c.kind == "sequential":
+        if c.kind == EdgeKind.SEQUENTIAL:
             continue
         key = c.key
         if not v.accepted:
-            status = "unverified"
+            status = LoopStatus.UNVERIFIED
         elif key in align_rejected:
-            status = "rejected_alignment"
+            status = LoopStatus.REJECTED_ALIGNMENT
         elif key in robust.rejected:
-            status = "rejected_robust"
+            status = LoopStatus.REJECTED_ROBUST
         else:
-            status = "accepted"
+            status = LoopStatus.ACCEPTED
         row = pairs.setdefault(_pair_name(buf, c.i, c.j),
                                {"candidates": 0, "verified": 0, "accepted": 0, "rejected": 0})
         row["candidates"] += 1
         row["verified"] += int(v.accepted)
-        row["accepted"] += int(status == "accepted")
-        row["rejected"] += int(status.startswith("rejected"))
+        row["accepted"] += int(status is LoopStatus.ACCEPTED)
+        row["rejected"] += int(status.rejected)
         rec = {"i": _key(buf, c.i), "j": _key(buf, c.j), "kind": c.kind, "source": c.source,
                "match_frac": round(v.edge.match_frac, 4), "status": status}
         if key in align_rejected:
@@ -183,8 +180,9 @@ def _summary(report: dict, out: str) -> str:
     for pair, c in report["loops"].items():
         lines.append(f"    {pair:<40}{c['candidates']:>4}/{c['verified']}/{c['accepted']}/{c['rejected']}")
     rej = report["rejected_edges"]
-    lines.append(f"  rejected as outliers: {len(rej)} (alignment {sum(r['status'] == 'rejected_alignment' for r in rej)}, "
-                 f"robust {sum(r['status'] == 'rejected_robust' for r in rej)})")
+    lines.append(f"  rejected as outliers: {len(rej)} (alignment "
+                 f"{sum(r['status'] == LoopStatus.REJECTED_ALIGNMENT for r in rej)}, "
+                 f"robust {sum(r['status'] == LoopStatus.REJECTED_ROBUST for r in rej)})")
     if len(report["components"]) > 1:
         lines.append(f"  components: {len(report['components'])} -- "
                      + "; ".join(", ".join(c) for c in report["components"])
@@ -252,7 +250,8 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
         submap_urls: submap folders (paths or fsspec URLs); the first usable one is the reference.
         out_url: output folder (path or fsspec URL).
         prior: decodes keyframe pairs; must be the prior the submaps were made with.
-        cfg: the run configuration (``server``, ``local_opt``, ``matching``, ``use_calib``).
+        cfg: the run configuration (``server``, ``local_opt``, ``matching``, ``retrieval``, and
+            ``use_calib`` with ``fix_scale`` for the residual model; submaps made otherwise are skipped).
         shared_origin: all agents started in one known frame: identity initial transforms.
         cache: decoded pairs to reuse and extend (e.g. across repeated fusions).
         extra_candidates: (agent, keyframe id) pairs added to the candidates (``injected``).
@@ -267,62 +266,63 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
     out = os.fspath(out_url)
     cache = PairCache() if cache is None else cache
     decoded0, hits0 = cache.decoded, cache.hits
+    model = ResidualModel.resolve(cfg, prior)
     with timer.stage("read"):
-        buf = load_buffer(submap_urls, prior)
+        buf = load_buffer(submap_urls, prior, model, cfg.retrieval.method)
     if not buf.agents:
         reasons = "; ".join(f"{s.url}: {s.reason}" for s in buf.skipped) or "no submap given"
         raise SubmapError(f"nothing to fuse: {reasons}")
     with timer.stage("retrieval"):
-        min_score = prior.retrieval_min_score if cfg.server.min_score is None else float(cfg.server.min_score)
-        candidates = propose(buf, cfg.server, min_score, build_index(buf), extra_candidates)
+        candidates = propose(buf, cfg.server, prior.retrieval_threshold(cfg.server.min_score),
+                             build_index(buf, cfg.retrieval.index), extra_candidates)
     with timer.stage("edges"):
         verified = verify(buf, candidates, prior, cfg, cache)
     accepted = [v.edge for v in verified if v.accepted]
     with timer.stage("align"):
-        alignment = estimate_alignment(buf, [e for e in accepted if e.kind == "inter"], cfg.server, shared_origin)
+        alignment = estimate_alignment(buf, [e for e in accepted if e.kind == EdgeKind.INTER], cfg.server, shared_origin)
     align_rejected = {k: f for p in alignment.pairs for k, f in p.edge_fracs.items() if k in p.rejected}
     graph_edges = [e for e in accepted if (e.i, e.j) not in align_rejected]
     start = initial_poses(buf, alignment, initial, cfg.server.align_inlier_rel)
     fixed = [buf.agents[comp[0]].gids[0] for comp in alignment.components]
     opt = dataclasses.replace(cfg.local_opt, max_iters=cfg.server.max_iters)
     with timer.stage("graph"):
-        robust = robust_optimize(buf.keyframes, graph_edges, fixed, opt, cfg.server, cfg.use_calib, start,
-                                 fix_scale=prior.fixes_scale(cfg.fix_scale))
+        robust = robust_optimize(buf.keyframes, graph_edges, fixed, opt, cfg.server, model, start)
     poses = {g: robust.solution.poses.get(g, start[g]) for g in buf.keyframes}
     with timer.stage("output"):
         transforms = _transforms(buf, alignment, poses)
         store = Store(out)
         for agent in buf.agents:
             ts, P = frame_poses(buf, poses, agent.name)
-            store.write_bytes(f"trajectories/{agent.name}.txt", format_tum(ts, P).encode())
-            store.write_bytes(f"keyframes/{agent.name}.txt",
+            store.write_bytes(trajectory_file(agent.name), format_tum(ts, P).encode())
+            store.write_bytes(keyframes_file(agent.name),
                               format_tum(agent.data.timestamp, [poses[g] for g in agent.gids]).encode())
         for k, comp in enumerate(alignment.components):
-            store.write_bytes("map.ply" if k == 0 else f"map_component{k}.ply", _map_points(buf, poses, comp, cfg))
-        current = {f"map_component{k}.ply" for k in range(1, len(alignment.components))}
+            store.write_bytes(component_map(k), _map_points(buf, poses, comp, cfg))
+        current = {component_map(k) for k in range(1, len(alignment.components))}
         for name in store.listdir():  # components of an earlier fusion into this folder
-            if name.startswith("map_component") and name not in current:
+            if name.startswith(COMPONENT_PREFIX) and name not in current:
                 store.remove(name)
-        store.write_bytes("transforms.json", json.dumps(transforms, indent=2).encode())
+        store.write_bytes(TRANSFORMS, json.dumps(transforms, indent=2).encode())
     loops, records = _loop_report(buf, verified, align_rejected, robust, robust.weights)
     sol = robust.solution
     report = {
         "reference": buf.agents[0].name,
         "shared_origin": bool(shared_origin),
+        "residual": {"kind": model.kind, "fix_scale": model.fix_scale},
         "agents": [{"name": a.name, "url": a.url, "keyframes": len(a.gids),
                     "frames": int((a.data.frames["kf"] >= 0).sum()),
                     "component": alignment.component[a.index],
                     "scale": transforms["agents"][a.name]["scale"],
                     "placed_by": _placed_by(buf, alignment, a.index),
-                    "complete": bool(a.data.manifest.get("complete", True))} for a in buf.agents],
+                    "complete": a.data.manifest.complete} for a in buf.agents],
         "skipped": [{"url": s.url, "reason": s.reason} for s in buf.skipped],
         "components": [[buf.agents[a].name for a in comp] for comp in alignment.components],
         "counts": {"keyframes": len(buf), "frames": sum(int((a.data.frames["kf"] >= 0).sum()) for a in buf.agents),
                    "candidates": len(candidates), "verified": sum(v.accepted for v in verified),
                    "graph_edges": len(graph_edges) - len(robust.rejected),
-                   "sequential": sum(e.kind == "sequential" for e in graph_edges)},
+                   "sequential": sum(e.kind == EdgeKind.SEQUENTIAL for e in graph_edges)},
         "loops": loops,
-        "rejected_edges": [r for r in records if r["status"].startswith("rejected")],
+        "rejected_edges": [r for r in records if r["status"].rejected],
         "edges": records,
         "alignment": [{"agents": [buf.agents[p.a].name, buf.agents[p.b].name], "edges": len(p.edge_fracs),
                        "rejected": len(p.rejected), "inlier_points": p.inliers,
@@ -337,7 +337,7 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
     report["wall_seconds"] = round(time.perf_counter() - t0, 3)
     summary = _summary(report, out)
     report["summary"] = summary
-    store.write_bytes("report.json", json.dumps(report, indent=2).encode())
+    store.write_bytes(REPORT, json.dumps(report, indent=2).encode())
     return FuseResult(out, report, transforms, poses, buf, alignment, robust, verified, summary)
 
 

@@ -21,19 +21,20 @@ twice, within a run or across runs that share the cache.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Iterable, Optional, Sequence
 
 from factors import sim3
-from gtsam_mamd.config import Config, ServerConfig
+from gtsam_mamd.config import Config, RetrievalIndexConfig, ServerConfig
 from gtsam_mamd.errors import ConfigError
 from gtsam_mamd.graph.edges import Edge, match_pairs
+from gtsam_mamd.kinds import CandidateSource, EdgeKind
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey
 from retrieval import KeyframeIndex
 
 #: Candidate sources, in order of precedence.
-SOURCES = ("predecessor", "agent", "retrieval", "injected")
+SOURCES = tuple(CandidateSource)
 
 
 @dataclass(frozen=True)
@@ -41,15 +42,14 @@ class Candidate:
     """A proposed edge between global nodes ``i < j``.
 
     Attributes:
-        kind: ``"sequential"`` (consecutive keyframes of one agent), ``"loop"`` (same agent) or
-            ``"inter"`` (two agents).
-        source: one of :data:`SOURCES`.
+        kind: sequential (consecutive keyframes of one agent), loop (same agent) or inter (two agents).
+        source: where it came from.
     """
 
     i: int
     j: int
-    kind: str
-    source: str
+    kind: EdgeKind
+    source: CandidateSource
 
     @property
     def key(self) -> tuple[int, int]:
@@ -102,7 +102,7 @@ class PairCache:
         a, b = keys
         return (a, b) in self._edges or (b, a) in self._edges
 
-    def get(self, key_i: KeyframeKey, key_j: KeyframeKey, i: int, j: int, kind: str) -> Optional[Edge]:
+    def get(self, key_i: KeyframeKey, key_j: KeyframeKey, i: int, j: int, kind: EdgeKind) -> Optional[Edge]:
         """The cached edge of (key_i, key_j) with node ids (i, j), or None."""
         if (key_i, key_j) in self._edges:
             e = self._edges[(key_i, key_j)]
@@ -116,27 +116,27 @@ class PairCache:
         self._edges[(key_i, key_j)] = edge
 
 
-def _kind(buf: GlobalBuffer, i: int, j: int) -> str:
+def _kind(buf: GlobalBuffer, i: int, j: int) -> EdgeKind:
     a, b = buf.agent_of[i], buf.agent_of[j]
     if a != b:
-        return "inter"
+        return EdgeKind.INTER
     gids = buf.agents[a].gids
-    return "sequential" if abs(gids.index(i) - gids.index(j)) == 1 else "loop"
+    return EdgeKind.SEQUENTIAL if abs(gids.index(i) - gids.index(j)) == 1 else EdgeKind.LOOP
 
 
-def build_index(buf: GlobalBuffer) -> KeyframeIndex:
+def build_index(buf: GlobalBuffer, cfg: RetrievalIndexConfig) -> KeyframeIndex:
     """One retrieval index over all keyframes: keyframe id = global id, agent id = buffer index."""
     dims = {buf.agent(g).data.retrieval[0].shape[1] for g in buf.keyframes}
     if len(dims) != 1:
         raise ConfigError(f"the submaps' retrieval descriptors differ in dimension ({sorted(dims)}); "
                           "fuse only submaps made with one prior")
-    index = KeyframeIndex(dims.pop())
+    index = KeyframeIndex(dims.pop(), **asdict(cfg))
     for gid, kf in buf.keyframes.items():
         index.add(gid, buf.agent_of[gid], kf.frame.encoding.retrieval)
     return index
 
 
-def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Optional[KeyframeIndex] = None,
+def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: KeyframeIndex,
             extra: Iterable[tuple[KeyframeKey, KeyframeKey]] = ()) -> list[Candidate]:
     """All candidate edges, de-duplicated per unordered pair, in a deterministic order.
 
@@ -144,13 +144,13 @@ def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Optio
         buf: the global keyframe buffer.
         cfg: ``k_intra``, ``k_inter``, ``intra_exclude``, ``use_agent_edges``.
         min_score: retrieval hits must score above this (see ``server.min_score``).
-        index: the global retrieval index (built when None).
+        index: the global retrieval index (:func:`build_index`).
         extra: additional (agent, keyframe id) pairs to verify (``injected``); pairs naming an
             absent agent or keyframe are ignored.
     """
     found: dict[tuple[int, int], Candidate] = {}
 
-    def add(i: int, j: int, source: str) -> None:
+    def add(i: int, j: int, source: CandidateSource) -> None:
         if i == j:
             return
         i, j = min(i, j), max(i, j)
@@ -159,14 +159,13 @@ def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Optio
 
     for agent in buf.agents:
         for a, b in zip(agent.gids, agent.gids[1:]):
-            add(a, b, "predecessor")
+            add(a, b, CandidateSource.PREDECESSOR)
     if cfg.use_agent_edges:
         for agent in buf.agents:
             for e in agent.data.edges:
                 ki, kj = (agent.name, int(e["i"])), (agent.name, int(e["j"]))
                 if ki in buf.gid_of and kj in buf.gid_of:
-                    add(buf.gid_of[ki], buf.gid_of[kj], "agent")
-    index = build_index(buf) if index is None else index
+                    add(buf.gid_of[ki], buf.gid_of[kj], CandidateSource.AGENT)
     others = {a.index: [b.index for b in buf.agents if b.index != a.index] for a in buf.agents}
     for agent in buf.agents:
         for row, gid in enumerate(agent.gids):
@@ -178,10 +177,10 @@ def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Optio
                 if k <= 0 or not agents:
                     continue
                 for hit in index.query(desc, k=k, min_score=min_score, exclude=exclude, agents=agents):
-                    add(gid, hit.keyframe_id, "retrieval")
+                    add(gid, hit.keyframe_id, CandidateSource.RETRIEVAL)
     for ki, kj in extra:
         if ki in buf.gid_of and kj in buf.gid_of:
-            add(buf.gid_of[ki], buf.gid_of[kj], "injected")
+            add(buf.gid_of[ki], buf.gid_of[kj], CandidateSource.INJECTED)
     return sorted(found.values(), key=lambda c: (SOURCES.index(c.source), c.i, c.j))
 
 
@@ -208,7 +207,7 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
             edges[c.key] = hit
     guesses = None
     if prior.capabilities.needs_pose_guess:
-        guesses = [sim3.relative(buf.keyframes[c.i].T_wc, buf.keyframes[c.j].T_wc) if c.kind == "sequential"
+        guesses = [sim3.relative(buf.keyframes[c.i].T_wc, buf.keyframes[c.j].T_wc) if c.kind == EdgeKind.SEQUENTIAL
                    else None for c in todo]
     new = match_pairs(prior, [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in todo], cfg.local_opt.Q_conf,
                       cfg.matching, guesses=guesses, kinds=[c.kind for c in todo], batch=max(1, cfg.server.batch))
@@ -219,6 +218,6 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
     out = []
     for c in candidates:
         e = edges[c.key]
-        ok = c.source == "predecessor" or e.match_frac >= cfg.server.min_match_frac
+        ok = c.source == CandidateSource.PREDECESSOR or e.match_frac >= cfg.server.min_match_frac
         out.append(Verified(c, e, ok))
     return out

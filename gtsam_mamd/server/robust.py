@@ -28,8 +28,10 @@ import numpy as np
 from factors import sim3
 from gtsam_mamd.config import LocalOptConfig, ServerConfig
 from gtsam_mamd.frontend.keyframes import Keyframe
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.graph.builder import GraphSolution, optimize_keyframes
 from gtsam_mamd.graph.edges import Edge
+from gtsam_mamd.kinds import EdgeKind
 from gtsam_mamd.server.align import matched_points
 
 #: Edges whose weight falls below this are rejected (removed from the graph).
@@ -113,8 +115,8 @@ def _scores(keyframes: Mapping[int, Keyframe], edges: Iterable[Edge], sol: Graph
 
 
 def robust_optimize(keyframes: Mapping[int, Keyframe], edges: list[Edge], fixed: Iterable[int],
-                    opt: LocalOptConfig, cfg: ServerConfig, use_calib: bool = False,
-                    initial: Optional[Mapping[int, np.ndarray]] = None, fix_scale: bool = False) -> RobustResult:
+                    opt: LocalOptConfig, cfg: ServerConfig, model: ResidualModel,
+                    initial: Optional[Mapping[int, np.ndarray]] = None) -> RobustResult:
     """Solve the global graph with graduated down-weighting and rejection of inconsistent edges.
 
     Args:
@@ -123,19 +125,19 @@ def robust_optimize(keyframes: Mapping[int, Keyframe], edges: list[Edge], fixed:
         fixed: the gauge nodes.
         opt: the graph's sigmas, robust threshold and LM iterations.
         cfg: ``robust_iters``, ``min_inlier_frac``, ``mad_k``, ``align_points``, ``align_inlier_rel``.
+        model: the run's residual model.
         initial: node id -> initial pose in the global frame.
-        fix_scale: hold every free keyframe's scale at 1 (metric priors).
     """
     fixed = list(fixed)
-    judged = [e for e in edges if e.kind != "sequential"]
+    judged = [e for e in edges if e.kind != EdgeKind.SEQUENTIAL]
     weights: dict[tuple[int, int], float] = {}
     excluded: dict[tuple[int, int], tuple[float, float]] = {}
     rounds: list[RobustRound] = []
     n_rounds = max(1, int(cfg.robust_iters))
     for rnd in range(1, n_rounds + 2):
         active = [e for e in edges if (e.i, e.j) not in excluded]
-        sol = optimize_keyframes(keyframes, active, fixed, opt, use_calib, weights=weights, initial=initial,
-                                 edge_stats=True, fix_scale=fix_scale)
+        sol = optimize_keyframes(keyframes, active, fixed, opt, model, weights=weights, initial=initial,
+                                 edge_stats=True)
         scores = _scores(keyframes, judged, sol, cfg)
         thr = outlier_threshold([r for k, r in scores.items() if k not in excluded], cfg)
         record = RobustRound(rnd, sol.error_before, sol.error_after, sol.iterations, thr, 0)

@@ -55,7 +55,7 @@ def submap_state(url: str) -> Optional[SubmapState]:
         m = read_manifest(url)
     except SubmapError:
         return None
-    return str(m.get("payload")), bool(m.get("complete"))
+    return str(m.payload), m.complete
 
 
 def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shared_origin: bool = False,

@@ -2,7 +2,8 @@
 
 A submap is a directory (local or any fsspec URL, e.g. ``s3://bucket/run/agent1``)::
 
-    manifest.json            written last; names the payload folder and every file's checksum
+    manifest.json            written last (:class:`Manifest`): how the submap was made, the payload
+                             folder and every file's checksum
     keyframes.txt            keyframe poses, TUM (timestamps in seconds; Sim(3) scale kept in t)
     trajectory.txt           every tracked frame's pose, TUM
     map.ply                  keyframe points with mean confidence > 1.5, coloured
@@ -23,23 +24,41 @@ Publishing is atomic: the payload goes to a fresh ``data-<id>/`` folder, then th
 written in one step (temporary file + rename locally; a single PUT on object stores) and the
 previous payload is deleted. A reader therefore sees either the old or the new submap, never a
 mixture, and a killed agent leaves no manifest, hence no submap that looks complete.
+
+The manifest is typed (:class:`Manifest`). Adding a field does not change the format version:
+a field missing from an older manifest takes its default (``fix_scale`` is then derived from the
+recorded config and prior, ``retrieval_method`` is the current method), and fields this reader does
+not know are ignored. A change that old readers would misread bumps :data:`FORMAT_VERSION`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import json
 from dataclasses import dataclass, field
-from typing import Optional, Union
+from typing import Any, Optional, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
 
+from gtsam_mamd.config import RETRIEVAL_METHOD, Config
+from gtsam_mamd.data.camera import Camera
+from gtsam_mamd.errors import MamdError, SubmapError
+from gtsam_mamd.kinds import STATUS_CODES, STATUS_NAMES
+
 FORMAT_NAME = "gtsam-mamd-submap"
 FORMAT_VERSION = 1
+#: Manifest versions this reader reads.
+SUPPORTED_VERSIONS = (1,)
 MANIFEST = "manifest.json"
+#: The files beside the manifest: keyframe and frame poses (TUM) and the point cloud.
+KEYFRAMES_TUM = "keyframes.txt"
+TRAJECTORY_TUM = "trajectory.txt"
+MAP_PLY = "map.ply"
 
-#: Frame status codes in ``frames.npz``.
-STATUS_CODES = {"tracked": 0, "keyframe": 1, "relocalised": 2, "lost": 3}
-STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SUPPORTED_VERSIONS", "MANIFEST", "KEYFRAMES_TUM", "TRAJECTORY_TUM",
+           "MAP_PLY", "STATUS_CODES", "STATUS_NAMES", "PLY_CONF_THRESHOLD", "AgentInfo", "SequenceInfo", "PriorInfo",
+           "RunCounts", "FileEntry", "Manifest", "SubmapData", "sha256"]
 
 #: Confidence threshold of the exported point cloud (MASt3R-SLAM's viewer default).
 PLY_CONF_THRESHOLD = 1.5
@@ -50,6 +69,171 @@ def sha256(data: bytes) -> str:
 
 
 @dataclass
+class AgentInfo:
+    """The agent: its id in retrieval and its (unique) name, by default its sequence's."""
+
+    id: int = 0
+    name: str = "agent"
+
+
+@dataclass
+class SequenceInfo:
+    """The sequence the agent ran on, enough to re-open it (``registered``: ``name`` is a
+    configs/sequences.yaml entry, else ``path`` is opened with ``format``)."""
+
+    name: str = ""
+    format: Optional[str] = None
+    path: Optional[str] = None
+    registered: bool = False
+    frames: int = 0
+
+
+@dataclass
+class PriorInfo:
+    """The prior that made the submap: its name and capabilities (its parameters are in ``config.prior``)."""
+
+    name: str = ""
+    simulated: bool = False
+    metric: bool = False
+    descriptors: bool = False
+    needs_pose_guess: bool = False
+
+
+@dataclass
+class RunCounts:
+    """What the agent did."""
+
+    frames: int = 0
+    tracked: int = 0
+    lost: int = 0
+    keyframes: int = 0
+    edges: int = 0
+    loop_candidates: int = 0
+    loop_edges: int = 0
+    relocalisations: int = 0
+    graph_solves: int = 0
+
+
+@dataclass
+class FileEntry:
+    """A published file's checksum and size."""
+
+    sha256: str
+    bytes: int
+
+
+@dataclass
+class Manifest:
+    """``manifest.json``: everything the server and the evaluation need to know about a submap.
+
+    Attributes:
+        use_calib, fix_scale: the residual model of the run (pixel + log-depth; SE(3) poses), resolved.
+        retrieval_method: the keyframe retrieval the descriptors and the index were made for.
+        camera: the network-resolution camera of the keyframes; ``camera_original`` the sequence's.
+        config: the resolved run configuration (its ``prior.name`` is the prior that ran).
+        complete: the agent finished (False: a partial submap published on the way).
+        timings: seconds per stage; ``wall_seconds`` in all, ``fps`` frames per second.
+        payload: the ``data-<id>`` folder; ``files``: every published file by relative path.
+    """
+
+    agent: AgentInfo = field(default_factory=AgentInfo)
+    sequence: Optional[SequenceInfo] = None
+    prior: PriorInfo = field(default_factory=PriorInfo)
+    use_calib: bool = False
+    fix_scale: bool = False
+    retrieval_method: str = RETRIEVAL_METHOD
+    init_from_gt: bool = False
+    camera: Optional[Camera] = None
+    camera_original: Optional[Camera] = None
+    config: Config = field(default_factory=Config)
+    software: dict[str, str] = field(default_factory=dict)
+    complete: bool = True
+    counts: RunCounts = field(default_factory=RunCounts)
+    timings: dict[str, float] = field(default_factory=dict)
+    wall_seconds: float = 0.0
+    fps: Optional[float] = None
+    fps_excluding_network: Optional[float] = None
+    messages: list[str] = field(default_factory=list)
+    format: str = FORMAT_NAME
+    version: int = FORMAT_VERSION
+    payload: Optional[str] = None
+    files: dict[str, FileEntry] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> bytes:
+        return json.dumps(self.to_dict(), indent=2, default=_json_default).encode()
+
+    @classmethod
+    def from_dict(cls, doc: Any, where: str = MANIFEST) -> "Manifest":
+        """The manifest of a parsed ``manifest.json``, checked for format and version.
+
+        Raises:
+            SubmapError: another format, an unsupported version, or a field of the wrong type,
+                named with ``where``.
+        """
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
+            raise SubmapError(f"{where}: not a {FORMAT_NAME} manifest")
+        if doc.get("version") not in SUPPORTED_VERSIONS:
+            raise SubmapError(f"{where}: submap format version {doc.get('version')!r}; this reader supports "
+                              f"version {', '.join(map(str, SUPPORTED_VERSIONS))}")
+        try:
+            m = _build(cls, doc, where)
+        except MamdError as exc:
+            raise SubmapError(str(exc)) from None
+        except (TypeError, ValueError, KeyError) as exc:
+            raise SubmapError(f"{where}: malformed manifest ({exc})") from None
+        if "fix_scale" not in doc:  # older manifests: as the agent resolved it
+            m.fix_scale = m.prior.metric if m.config.fix_scale is None else bool(m.config.fix_scale)
+        return m
+
+    @classmethod
+    def from_json(cls, text: Union[str, bytes], where: str = MANIFEST) -> "Manifest":
+        """Parse ``manifest.json`` (see :meth:`from_dict`)."""
+        try:
+            doc = json.loads(text)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise SubmapError(f"{where}: not valid JSON ({exc})") from None
+        return cls.from_dict(doc, where)
+
+
+def _build(cls: type, doc: Any, where: str) -> Any:
+    """An instance of the manifest dataclass ``cls`` from its JSON mapping (unknown keys ignored)."""
+    if not isinstance(doc, dict):
+        raise SubmapError(f"{where}: expected an object, got {doc!r}")
+    hints = get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in doc:
+            continue
+        value, typ = doc[f.name], hints[f.name]
+        if get_origin(typ) is Union:
+            typ = next(a for a in get_args(typ) if a is not type(None))
+        if value is None:
+            kwargs[f.name] = None
+        elif typ is Camera:
+            kwargs[f.name] = Camera.from_dict(value)
+        elif typ is Config:
+            kwargs[f.name] = Config.from_dict(value, where=f"{where}: config")
+        elif dataclasses.is_dataclass(typ):
+            kwargs[f.name] = _build(typ, value, f"{where}: {f.name}")
+        elif get_origin(typ) is dict and get_args(typ)[1] is FileEntry:
+            kwargs[f.name] = {str(rel): _build(FileEntry, e, f"{where}: {rel}") for rel, e in value.items()}
+        else:
+            kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+@dataclass
 class SubmapData:
     """The content of a submap, as plain arrays (no agent classes).
 
@@ -57,7 +241,7 @@ class SubmapData:
     resolution; frame arrays over F frames.
     """
 
-    manifest: dict
+    manifest: Manifest
     kf_id: np.ndarray
     frame_index: np.ndarray
     timestamp: np.ndarray

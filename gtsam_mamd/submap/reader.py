@@ -10,7 +10,7 @@ from typing import Union
 import numpy as np
 
 from gtsam_mamd.errors import SubmapError
-from gtsam_mamd.submap.format import FORMAT_NAME, FORMAT_VERSION, MANIFEST, SubmapData, sha256
+from gtsam_mamd.submap.format import MANIFEST, Manifest, SubmapData, sha256
 from gtsam_mamd.submap.store import Store, load_npz
 from retrieval import IndexFileError, KeyframeIndex
 
@@ -18,7 +18,7 @@ _KEYFRAME_KEYS = ("kf_id", "frame_index", "timestamp", "T_wc", "X", "C", "N", "r
 _FRAME_KEYS = ("frame_index", "timestamp", "kf", "T_kf", "status")
 
 
-def read_manifest(url: Union[str, Path]) -> dict:
+def read_manifest(url: Union[str, Path]) -> Manifest:
     """The manifest of the submap at ``url``, checked for format and version.
 
     Raises:
@@ -30,35 +30,26 @@ def read_manifest(url: Union[str, Path]) -> dict:
         raise SubmapError(f"{store.url}: no such submap directory")
     if not store.exists(MANIFEST):
         raise SubmapError(f"{store.url}: no {MANIFEST}; the agent did not finish publishing this submap")
-    try:
-        manifest = json.loads(store.read_bytes(MANIFEST))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SubmapError(f"{store.url}/{MANIFEST}: not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-        raise SubmapError(f"{store.url}/{MANIFEST}: not a {FORMAT_NAME} manifest")
-    if manifest.get("version") != FORMAT_VERSION:
-        raise SubmapError(f"{store.url}: submap format version {manifest.get('version')!r}; this reader "
-                          f"supports version {FORMAT_VERSION}")
-    return manifest
+    return Manifest.from_json(store.read_bytes(MANIFEST), store.url_of(MANIFEST))
 
 
-def _checked(store: Store, manifest: dict, rel: str) -> bytes:
-    entry = manifest.get("files", {}).get(rel)
+def _checked(store: Store, manifest: Manifest, rel: str) -> bytes:
+    entry = manifest.files.get(rel)
     if entry is None:
         raise SubmapError(f"{store.url}: {rel} is not listed in {MANIFEST}")
     if not store.exists(rel):
         raise SubmapError(f"{store.url}: {rel} is missing")
     blob = store.read_bytes(rel)
-    if len(blob) != entry.get("bytes") or sha256(blob) != entry.get("sha256"):
+    if len(blob) != entry.bytes or sha256(blob) != entry.sha256:
         raise SubmapError(f"{store.url}: {rel} is corrupted (checksum mismatch)")
     return blob
 
 
-def verify_submap(url: Union[str, Path]) -> dict:
+def verify_submap(url: Union[str, Path]) -> Manifest:
     """Check every file listed in the manifest against its checksum; returns the manifest."""
     store = Store(url)
     manifest = read_manifest(url)
-    for rel in manifest.get("files", {}):
+    for rel in manifest.files:
         _checked(store, manifest, rel)
     return manifest
 
@@ -75,7 +66,7 @@ def read_submap(url: Union[str, Path], load_index: bool = False) -> SubmapData:
     """
     store = Store(url)
     manifest = read_manifest(url)
-    payload = manifest.get("payload")
+    payload = manifest.payload
     if not isinstance(payload, str):
         raise SubmapError(f"{store.url}/{MANIFEST}: no payload folder")
     try:
@@ -137,9 +128,9 @@ def _retrieval(store: Store, enc: dict, encodings: dict, K: int):
     return [flat[offsets[k]:offsets[k + 1]].astype(np.float32) for k in range(K)], None
 
 
-def _load_index(store: Store, manifest: dict, payload: str) -> KeyframeIndex:
+def _load_index(store: Store, manifest: Manifest, payload: str) -> KeyframeIndex:
     prefix = f"{payload}/retrieval/"
-    rels = [rel for rel in manifest.get("files", {}) if rel.startswith(prefix)]
+    rels = [rel for rel in manifest.files if rel.startswith(prefix)]
     if not rels:
         raise SubmapError(f"{store.url}: no retrieval index in the payload")
     with tempfile.TemporaryDirectory() as tmp:

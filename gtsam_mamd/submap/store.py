@@ -25,7 +25,12 @@ class Store:
         self.local = isinstance(self.fs, LocalFileSystem)
 
     def path(self, rel: str) -> str:
+        """The filesystem path of ``rel`` (what ``fs`` takes)."""
         return f"{self.root.rstrip('/')}/{rel}" if rel else self.root
+
+    def url_of(self, rel: str) -> str:
+        """The URL of ``rel`` as the user gave the folder (for messages and reports)."""
+        return f"{self.url.rstrip('/')}/{rel}" if rel else self.url
 
     def exists(self, rel: str = "") -> bool:
         return bool(self.fs.exists(self.path(rel)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tempfile
 import uuid
@@ -13,7 +14,8 @@ import numpy as np
 from factors import sim3
 from gtsam_mamd.data.ply import ply_bytes
 from gtsam_mamd.data.tum import format_tum
-from gtsam_mamd.submap.format import FORMAT_NAME, FORMAT_VERSION, MANIFEST, PLY_CONF_THRESHOLD, SubmapData, sha256
+from gtsam_mamd.submap.format import (KEYFRAMES_TUM, MANIFEST, MAP_PLY, PLY_CONF_THRESHOLD, TRAJECTORY_TUM, FileEntry,
+                                      Manifest, SubmapData, sha256)
 from gtsam_mamd.submap.store import Store, npz_bytes
 
 
@@ -58,7 +60,7 @@ def _payload(data: SubmapData) -> dict[str, bytes]:
     return files
 
 
-def write_submap(url: Union[str, Path], data: SubmapData) -> dict:
+def write_submap(url: Union[str, Path], data: SubmapData) -> Manifest:
     """Publish ``data`` at ``url`` (a folder path or fsspec URL); returns the written manifest.
 
     The payload goes to a new ``data-<id>/`` folder, the TUM and PLY files beside the manifest,
@@ -70,24 +72,16 @@ def write_submap(url: Union[str, Path], data: SubmapData) -> dict:
     files: dict[str, bytes] = {f"{payload_dir}/{k}": v for k, v in _payload(data).items()}
     ts, poses = data.frame_poses()
     xyz, rgb = map_points(data)
-    files["keyframes.txt"] = format_tum(data.timestamp, data.T_wc).encode()
-    files["trajectory.txt"] = format_tum(ts, poses).encode()
-    files["map.ply"] = ply_bytes(xyz, rgb)
+    files[KEYFRAMES_TUM] = format_tum(data.timestamp, data.T_wc).encode()
+    files[TRAJECTORY_TUM] = format_tum(ts, poses).encode()
+    files[MAP_PLY] = ply_bytes(xyz, rgb)
     for rel, blob in files.items():
         store.write_bytes(rel, blob)
-    manifest = dict(data.manifest)
-    manifest.update({"format": FORMAT_NAME, "version": FORMAT_VERSION, "payload": payload_dir,
-                     "files": {rel: {"sha256": sha256(blob), "bytes": len(blob)} for rel, blob in files.items()}})
-    store.write_bytes(MANIFEST, json.dumps(manifest, indent=2, default=_json_default).encode())
+    manifest = dataclasses.replace(data.manifest, payload=payload_dir,
+                                   files={rel: FileEntry(sha256(blob), len(blob)) for rel, blob in files.items()})
+    store.write_bytes(MANIFEST, manifest.to_json())
     for name in store.listdir():
         if name.startswith("data-") and name != payload_dir:
             store.remove(name)
     return manifest
 
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -8,12 +8,13 @@ import numpy as np
 
 from gtsam_mamd.agent.slam import AgentSLAM
 from gtsam_mamd.cli import main
-from gtsam_mamd.config import load_config
+from gtsam_mamd.config import RETRIEVAL_METHOD, load_config
 from gtsam_mamd.data.preprocess import network_frames
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.eval.ate import Trajectory, ate
 from gtsam_mamd.eval.overlap import depth_overlap
 from gtsam_mamd.prior import make_prior
+from gtsam_mamd.submap.format import Manifest
 from gtsam_mamd.submap.reader import read_submap
 from tests.conftest import SYNTH_OVERRIDES
 
@@ -55,7 +56,9 @@ def test_submap_manifest_describes_the_run(synth_submaps):
     m = json.loads((synth_submaps["synth_agent1"] / "manifest.json").read_text())
     assert m["complete"] and m["prior"]["simulated"]
     assert m["counts"]["frames"] == 120 and m["counts"]["keyframes"] >= 3
-    assert m["config"]["dataset"]["img_size"] == 128
+    assert m["config"]["dataset"]["img_size"] == 128 and m["config"]["prior"]["name"] == "simulated"
+    assert m["use_calib"] is False and m["fix_scale"] is False and m["retrieval_method"] == RETRIEVAL_METHOD
+    assert Manifest.from_dict(m).counts.frames == 120
     assert m["fps"] > 0 and set(m["timings"]) >= {"prior", "matching", "tracking", "graph"}
 
 

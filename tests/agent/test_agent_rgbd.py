@@ -34,7 +34,7 @@ def test_tracks_every_frame_with_final_drift_under_1_percent(run):
     slam, _, poses, gt = run
     assert slam.stats.lost == 0 and len(poses) == FRAMES
     # metric depth: SE(3) tracking and unit-scale keyframes (config fix_scale: null -> prior.capabilities.metric)
-    assert slam.fix_scale and all(abs(sim3.scale(kf.T_wc) - 1.0) < 1e-6 for kf in slam.keyframes)
+    assert slam.residual.fix_scale and all(abs(sim3.scale(kf.T_wc) - 1.0) < 1e-6 for kf in slam.keyframes)
     assert np.allclose([sim3.scale(P) for P in poses], 1.0, atol=1e-6)
     length = float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)))
     drift = np.linalg.norm(sim3.relative(poses[0], poses[-1])[:3, 3] - sim3.relative(gt[0], gt[-1])[:3, 3])

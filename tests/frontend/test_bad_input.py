@@ -16,6 +16,7 @@ from gtsam_mamd.config import load_config
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.frontend.tracking import FrameTracker
 from gtsam_mamd.prior import make_prior
 from tests.frontend.synth_frames import frame, rotation_error
@@ -41,7 +42,7 @@ def _tracker(name: str):
     f0 = frame(0)
     X, C = prior.mono(f0)
     kf = Keyframe(0, f0, f0.T_wc_gt.copy(), CanonicalPointmap.first(X, C))
-    return FrameTracker(prior, cfg.tracking, cfg.matching, cfg.use_calib), kf
+    return FrameTracker(prior, cfg.tracking, cfg.matching, ResidualModel(cfg.use_calib)), kf
 
 
 @pytest.mark.parametrize("prior", PRIORS)

@@ -8,6 +8,7 @@ import torch
 from gtsam_mamd.config import load_config
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe, is_new_keyframe, keyframe_fractions
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.frontend.tracking import FrameTracker
 from gtsam_mamd.prior.simulated import SimulatedPrior
 from tests.frontend.synth_frames import frame, overlap
@@ -41,7 +42,7 @@ def test_keyframe_triggers_when_overlap_drops():
     f0 = frame(0)
     X, C = prior.mono(f0)
     kf = Keyframe(0, f0, f0.T_wc_gt.copy(), CanonicalPointmap.first(X, C))
-    tracker = FrameTracker(prior, cfg.tracking, cfg.matching, cfg.use_calib)
+    tracker = FrameTracker(prior, cfg.tracking, cfg.matching, ResidualModel(cfg.use_calib))
     T_guess = kf.T_wc
     fractions, triggered = [], []
     for i in range(1, 13):

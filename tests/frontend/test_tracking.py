@@ -22,6 +22,7 @@ from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.geometry import pixel_grid
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.frontend.pose import pixel_residual_fn, ray_residual_fn, solve_pose
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.frontend.tracking import FrameTracker
 from gtsam_mamd.prior.simulated import SimulatedNoise, SimulatedPrior
 from tests.frontend.synth_frames import frame, rotation_error
@@ -91,7 +92,7 @@ def _track(calib: bool, noise: SimulatedNoise):
     f_k, f_f = frame(KF), frame(F)
     X_kk, C_kk = prior.mono(f_k)
     kf = Keyframe(0, f_k, T_WK.copy(), CanonicalPointmap.first(MAP_SCALE * X_kk, C_kk))
-    tracker = FrameTracker(prior, cfg.tracking, cfg.matching, cfg.use_calib)
+    tracker = FrameTracker(prior, cfg.tracking, cfg.matching, ResidualModel(cfg.use_calib))
     res = tracker.track(f_f, kf, T_WK)
     s_kk = pair_scale(X_kk, f_k.depth)
     s_fk = pair_scale(prior.pair(f_f, f_k).X_ii, f_f.depth)

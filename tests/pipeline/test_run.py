@@ -13,6 +13,7 @@ import fsspec
 import numpy as np
 import pytest
 
+from gtsam_mamd.config import prior_overrides
 from gtsam_mamd.eval.ate import Trajectory
 from gtsam_mamd.pipeline.jobs import RunOptions, run_agent_job
 from gtsam_mamd.pipeline.run import agent_jobs, fuse_and_evaluate, run_pipeline
@@ -24,7 +25,7 @@ OVERRIDES = SYNTH_OVERRIDES + ("dataset.subsample=3",)
 
 
 def _options(synth_root, **kw) -> RunOptions:
-    return RunOptions(prior="simulated", overrides=OVERRIDES, data_root=str(synth_root), **kw)
+    return RunOptions(overrides=OVERRIDES + prior_overrides("simulated"), data_root=str(synth_root), **kw)
 
 
 def _fused_trajectories(fused_url: str) -> dict[str, np.ndarray]:

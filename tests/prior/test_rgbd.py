@@ -87,12 +87,12 @@ def test_holes_and_edges_get_low_confidence_and_no_nan(frames, prior):
     assert (C[holes] == 1.0).all() and (Q[holes] == nz.Q_invalid).all()
     assert (Q[59:61, 85:90] == nz.Q_edge).all() and (Q[65:70, 79:81] == nz.Q_edge).all()
     # neighbours of a hole are not edges (sensor depth has one-pixel cracks)
-    assert Q[15, 21] > nz.Q_conf and Q[9, 15] > nz.Q_conf
-    good = ~holes & (Q > nz.Q_conf)
+    assert Q[15, 21] > prior.Q_conf and Q[9, 15] > prior.Q_conf
+    good = ~holes & (Q > prior.Q_conf)
     assert good.mean() > 0.8 and (C[good] >= nz.C_floor).all() and (C[good] <= nz.C_max).all()
     # no match that touches a hole or an edge can pass the match threshold
-    low = Q[Q < nz.Q_conf]
-    assert np.sqrt(low.max() * Q.max()) < nz.Q_conf
+    low = Q[Q < prior.Q_conf]
+    assert np.sqrt(low.max() * Q.max()) < prior.Q_conf
     pred = prior.pair(f, frames[1], sim3.relative(f.T_wc_gt, frames[1].T_wc_gt))
     assert _all_finite(pred)
 
@@ -101,7 +101,9 @@ def test_bad_noise_model_is_a_config_error():
     from gtsam_mamd.errors import ConfigError
 
     with pytest.raises(ConfigError, match="Q_edge"):
-        DepthNoise(Q_edge=1.0)
+        RGBDPrior("cpu", noise=DepthNoise(Q_edge=1.0))
+    with pytest.raises(ConfigError, match="C_edge < C_floor"):
+        DepthNoise(C_edge=3.5)
 
 
 def test_registration_without_a_guess_recovers_the_relative_pose(frames, prior):
@@ -125,7 +127,7 @@ def test_failed_registration_gives_no_valid_matches(frames, prior):
         assert _all_finite(pred)
         res = match(pred.X_ii[None], pred.X_ji[None], pred.D_ii[None], pred.D_ji[None])
         q = torch.sqrt(pred.Q_ii.reshape(-1)[res.idx[0]] * pred.Q_ji.reshape(-1))
-        assert not bool((res.valid[0] & (q > prior.noise.Q_conf)).any())
+        assert not bool((res.valid[0] & (q > prior.Q_conf)).any())
 
 
 def test_encoding_round_trips_and_missing_depth_is_reported(frames, prior):

@@ -26,6 +26,7 @@ from gtsam_mamd.eval.overlap import depth_overlap
 from gtsam_mamd.graph.edges import Edge
 from gtsam_mamd.prior import make_prior
 from gtsam_mamd.server import PairCache, fuse
+from gtsam_mamd.submap.format import AgentInfo
 from gtsam_mamd.submap.reader import read_submap
 from gtsam_mamd.submap.writer import write_submap
 from tests.conftest import SYNTH_OVERRIDES
@@ -217,7 +218,7 @@ def _moved_submap(src: Path, dst: str, name: str, offset: np.ndarray) -> str:
     enc = dict(data.encodings)
     enc["T_wc_gt"] = enc["T_wc_gt"].copy()
     enc["T_wc_gt"][:, :3, 3] += offset
-    manifest = dict(data.manifest, agent={"id": 7, "name": name})
+    manifest = dataclasses.replace(data.manifest, agent=AgentInfo(7, name))
     write_submap(dst, dataclasses.replace(data, manifest=manifest, encodings=enc))
     return dst
 

@@ -29,7 +29,7 @@ def truncated(data: SubmapData, n: int) -> SubmapData:
     f = data.frames
     rows = np.isin(f["kf"], list(kept) + [-1]) & (f["frame_index"] < stop)
     return dataclasses.replace(
-        data, manifest={**data.manifest, "complete": False},
+        data, manifest=dataclasses.replace(data.manifest, complete=False),
         **{k: v[:n] for k, v in data.keyframe_arrays().items()},
         encodings={k: v[:n] for k, v in data.encodings.items()}, retrieval=data.retrieval[:n],
         frames={k: v[rows] for k, v in f.items()}, edges=[e for e in data.edges if {e["i"], e["j"]} <= kept],
@@ -86,7 +86,7 @@ def test_truncated_submaps_are_valid(synth_submaps, tmp_path, n):
     data = truncated(read_submap(synth_submaps[AGENTS[0]]), n)
     write_submap(tmp_path / "t", data)
     back = read_submap(tmp_path / "t")
-    assert back.num_keyframes == n and not back.manifest["complete"]
+    assert back.num_keyframes == n and not back.manifest.complete
     assert set(back.frames["kf"][back.frames["kf"] >= 0].tolist()) <= set(back.kf_id.tolist())
 
 

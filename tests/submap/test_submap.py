@@ -41,7 +41,7 @@ def test_round_trip_keeps_every_array(submap, tmp_path):
     manifest = write_submap(tmp_path / "copy", submap)
     back = read_submap(tmp_path / "copy", load_index=True)
     _assert_same(submap, back)
-    assert back.manifest["files"] == manifest["files"]
+    assert back.manifest.files == manifest.files
     assert back.retrieval_index is not None and len(back.retrieval_index) == submap.num_keyframes
     ts, poses = back.frame_poses()
     assert len(ts) == int((submap.frames["kf"] >= 0).sum()) and np.isfinite(poses).all()
@@ -60,7 +60,7 @@ def test_retrieval_stored_as_rows_of_an_encoding_array(submap, tmp_path):
     sizes = {}
     for name, data in (("dense", dense), ("compact", compact)):
         m = write_submap(tmp_path / name, data)
-        sizes[name] = m["files"][f"{m['payload']}/encodings.npz"]["bytes"]
+        sizes[name] = m.files[f"{m.payload}/encodings.npz"].bytes
         back = read_submap(tmp_path / name)
         for a, b in zip(submap.retrieval, back.retrieval, strict=True):
             np.testing.assert_array_equal(a.astype(np.float16), b)
@@ -82,15 +82,15 @@ def test_ragged_encodings_round_trip(submap, tmp_path):
 def test_republishing_replaces_the_payload(submap, tmp_path):
     first = write_submap(tmp_path / "a", submap)
     second = write_submap(tmp_path / "a", submap)
-    assert first["payload"] != second["payload"]
+    assert first.payload != second.payload
     folders = sorted(p.name for p in (tmp_path / "a").iterdir() if p.name.startswith("data-"))
-    assert folders == [second["payload"]]
+    assert folders == [second.payload]
     verify_submap(tmp_path / "a")
 
 
 def test_checksums_catch_a_corrupted_file(submap, tmp_path):
     manifest = write_submap(tmp_path / "bad", submap)
-    target = tmp_path / "bad" / manifest["payload"] / "keyframes.npz"
+    target = tmp_path / "bad" / manifest.payload / "keyframes.npz"
     blob = bytearray(target.read_bytes())
     blob[len(blob) // 2] ^= 0xFF
     target.write_bytes(bytes(blob))
@@ -143,7 +143,7 @@ def test_a_killed_agent_leaves_no_complete_looking_submap(synth_submaps, submap,
     with pytest.raises(SubmapError, match="did not finish publishing"):
         read_manifest(fresh)
     # the earlier complete submap is untouched: same manifest, payload intact
-    assert read_manifest(republished)["payload"] == old_manifest["payload"]
+    assert read_manifest(republished).payload == old_manifest.payload
     _assert_same(submap, read_submap(republished))
 
 

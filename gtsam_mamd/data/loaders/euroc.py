@@ -20,11 +20,11 @@ import numpy as np
 import yaml
 
 from factors.sim3 import from_tum
-from gtsam_mamd.data.associate import associate_nearest
+from gtsam_mamd.data.associate import nearest_stamp
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.io import read_timestamped_list, require_dir
 from gtsam_mamd.data.loaders.options import LoaderOptions
-from gtsam_mamd.data.sequence import FileSource, FrameRecord
+from gtsam_mamd.data.sequence import FileSource, FrameFiles
 from gtsam_mamd.data.tum import read_tum
 from gtsam_mamd.errors import DataError
 
@@ -84,7 +84,7 @@ def open_euroc(root: Path, options: LoaderOptions) -> FileSource:
         T_gt = T_wb @ T_BS
     else:
         t_gt, T_gt = np.zeros(0), np.zeros((0, 4, 4))
-    match = associate_nearest(t_img, t_gt, MAX_DT)
+    match = nearest_stamp(t_img, t_gt, MAX_DT)
     poses = [T_gt[m] if m >= 0 else None for m in match]
-    records = [FrameRecord(float(t), f, None, T) for t, f, T in zip(t_img, files, poses)]
+    records = [FrameFiles(float(t), f, None, T) for t, f, T in zip(t_img, files, poses)]
     return FileSource("euroc", root, options.camera or camera, records, grey=True, always_undistort=True)

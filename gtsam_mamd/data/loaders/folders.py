@@ -19,7 +19,7 @@ from pathlib import Path
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.io import IMAGE_SUFFIXES, list_images, read_K, read_pose_matrices, read_rgb, require_dir
 from gtsam_mamd.data.loaders.options import DEFAULT_RATE, LoaderOptions
-from gtsam_mamd.data.sequence import FileSource, FrameRecord, VideoSource, nominal_camera
+from gtsam_mamd.data.sequence import FileSource, FrameFiles, VideoSource, nominal_camera
 from gtsam_mamd.errors import DataError
 
 #: File suffixes (lower case) read as videos.
@@ -38,7 +38,7 @@ def open_image_folder(root: Path, options: LoaderOptions) -> FileSource:
         h, w = read_rgb(images[0]).shape[:2]
         camera = nominal_camera(w, h)
     rate = options.rate or DEFAULT_RATE
-    records = [FrameRecord(k / rate, img) for k, img in enumerate(images)]
+    records = [FrameFiles(k / rate, img) for k, img in enumerate(images)]
     return FileSource("image_folder", root, camera, records, calibrated=options.camera is not None)
 
 
@@ -73,6 +73,6 @@ def open_rgbd_folder(root: Path, options: LoaderOptions) -> FileSource:
         h, w = read_rgb(images[0]).shape[:2]
         camera = Camera.from_K(read_K(root / "K.txt"), w, h)
     rate = options.rate or DEFAULT_RATE
-    records = [FrameRecord(k / rate, img, d, T) for k, (img, d, T) in enumerate(zip(images, depths, poses))]
+    records = [FrameFiles(k / rate, img, d, T) for k, (img, d, T) in enumerate(zip(images, depths, poses))]
     return FileSource("rgbd_folder", root, camera, records,
                       depth_scale=options.depth_scale or RGBD_DEPTH_SCALE)

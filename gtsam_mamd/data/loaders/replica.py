@@ -23,7 +23,7 @@ from pathlib import Path
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.io import camera_from_mapping, list_images, read_pose_matrices, read_rgb, require_dir
 from gtsam_mamd.data.loaders.options import CAMERA_PRESETS, DEFAULT_RATE, LoaderOptions
-from gtsam_mamd.data.sequence import FileSource, FrameRecord, warn
+from gtsam_mamd.data.sequence import FileSource, FrameFiles, warn
 from gtsam_mamd.errors import DataError
 
 DEFAULT_DEPTH_SCALE = 6553.5
@@ -89,6 +89,6 @@ def open_replica(root: Path, options: LoaderOptions) -> FileSource:
     cam_json = root / "camera.json"
     rate = options.rate or _meta_number(meta, "rate", DEFAULT_RATE, cam_json)
     depth_scale = options.depth_scale or _meta_number(meta, "depth_scale", DEFAULT_DEPTH_SCALE, cam_json)
-    records = [FrameRecord(k / rate, img, depths[k] if depths else None, poses[k])
+    records = [FrameFiles(k / rate, img, depths[k] if depths else None, poses[k])
                for k, img in enumerate(images)]
     return FileSource("replica_multiagent", root, camera, records, depth_scale=depth_scale)

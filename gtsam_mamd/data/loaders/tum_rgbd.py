@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gtsam_mamd.data.associate import associate_nearest
+from gtsam_mamd.data.associate import nearest_stamp
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.io import read_timestamped_list, require_dir
 from gtsam_mamd.data.loaders.options import LoaderOptions
-from gtsam_mamd.data.sequence import FileSource, FrameRecord
+from gtsam_mamd.data.sequence import FileSource, FrameFiles
 from gtsam_mamd.data.tum import read_tum
 from gtsam_mamd.errors import DataError
 
@@ -56,14 +56,14 @@ def open_tum(root: Path, options: LoaderOptions) -> FileSource:
     depth_files = [None] * len(rgb_files)
     if (root / "depth.txt").is_file():
         t_depth, depth_paths = _file_list(root, "depth.txt")
-        match = associate_nearest(t_rgb, t_depth, MAX_DT)
+        match = nearest_stamp(t_rgb, t_depth, MAX_DT)
         depth_files = [depth_paths[m] if m >= 0 else None for m in match]
     poses = [None] * len(rgb_files)
     gt_path = root / (options.gt or "groundtruth.txt")
     if options.gt is not None or gt_path.is_file():
         t_gt, T_gt = read_tum(gt_path)
-        match = associate_nearest(t_rgb, t_gt, MAX_DT)
+        match = nearest_stamp(t_rgb, t_gt, MAX_DT)
         poses = [T_gt[m] if m >= 0 else None for m in match]
     camera = options.camera or freiburg_camera(root)
-    records = [FrameRecord(float(t), f, d, T) for t, f, d, T in zip(t_rgb, rgb_files, depth_files, poses)]
+    records = [FrameFiles(float(t), f, d, T) for t, f, d, T in zip(t_rgb, rgb_files, depth_files, poses)]
     return FileSource("tum", root, camera, records, depth_scale=options.depth_scale or DEFAULT_DEPTH_SCALE)

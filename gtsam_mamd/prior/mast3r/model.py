@@ -13,15 +13,17 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
+from typing import get_args
 
 import torch
 from torch import nn
 
+from gtsam_mamd.config import Precision
 from gtsam_mamd.prior.mast3r.blocks import DecoderBlock, EncoderBlock, LayerNorm
 from gtsam_mamd.prior.mast3r.heads import Mast3rHead, ViewOutput
 from gtsam_mamd.prior.mast3r.rope import RoPE2D
 
-PRECISIONS = ("auto", "fp32", "fp16", "bf16")
+PRECISIONS: tuple[str, ...] = get_args(Precision)
 
 
 @dataclass(frozen=True)

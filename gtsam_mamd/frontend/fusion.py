@@ -8,10 +8,13 @@ docs/fidelity.md.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import get_args
 
 import torch
 
-FILTERING_MODES = ("weighted_pointmap", "weighted_spherical", "best_score", "first", "recent", "indep_conf")
+from gtsam_mamd.config import FilteringMode
+
+FILTERING_MODES: tuple[str, ...] = get_args(FilteringMode)
 #: Scores of ``best_score`` mode: a pointmap's median or mean confidence.
 FILTERING_SCORES = ("median", "mean")
 

@@ -16,6 +16,7 @@ from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.errors import ConfigError
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.graph.builder import optimize_keyframes
 from gtsam_mamd.graph.edges import Edge
 
@@ -54,7 +55,7 @@ def _solve(solver, overrides=(), fix_scale=False, scales=(1.0, 1.0, 1.0)):
              2: TRUE[2] @ _rigid([-0.01, 0.01, 0.0], [-0.02, 0.02, 0.03], 0.97)}
     if fix_scale:
         start = {n: sim3.make(*sim3.decompose(T)[:2]) for n, T in start.items()}
-    return optimize_keyframes(kfs, edges, [0], cfg, initial=start, fix_scale=fix_scale)
+    return optimize_keyframes(kfs, edges, [0], cfg, ResidualModel(fix_scale=fix_scale), initial=start)
 
 
 @pytest.mark.parametrize("solver", ["lm", "gn"])

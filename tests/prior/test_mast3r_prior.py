@@ -154,15 +154,16 @@ def test_a_built_model_can_be_shared(prior):
     assert torch.equal(shared.mono(f)[0], prior.mono(dataclasses.replace(f, encoding=None))[0])
 
 
-def test_precision_flag_reaches_the_model(tiny_ckpt):
-    """``--precision`` parses for the SLAM commands and ``make_prior`` hands it to MASt3R."""
-    from gtsam_mamd.cli import build_parser
+def test_precision_setting_reaches_the_model(tiny_ckpt):
+    """``prior.precision`` (tf32, the CUDA default, included) reaches MASt3R through ``make_prior``."""
+    from gtsam_mamd.config import load_config
+    from gtsam_mamd.errors import ConfigError
     from gtsam_mamd.prior import make_prior
 
-    args = build_parser().parse_args(["agent", "--seq", "x", "--out", "y", "--precision", "bf16"])
-    assert args.precision == "bf16"
-    assert build_parser().parse_args(["agent", "--seq", "x", "--out", "y"]).precision is None
-    with pytest.raises(SystemExit):
-        build_parser().parse_args(["agent", "--seq", "x", "--out", "y", "--precision", "fp8"])
-    assert make_prior("mast3r", tiny_ckpt, device="cpu", precision="bf16").model.precision == "bf16"
-    assert make_prior("mast3r", tiny_ckpt, device="cpu").model.resolved_precision == "fp32"  # CPU: strict float32
+    base = ["prior.name=mast3r", f"prior.checkpoint={tiny_ckpt}"]
+    assert make_prior(load_config(overrides=base + ["prior.precision=bf16"]), device="cpu").model.precision == "bf16"
+    tf32 = make_prior(load_config(overrides=base + ["prior.precision=tf32"]), device="cpu").model
+    assert tf32.precision == "tf32" and tf32.resolved_precision == "fp32"  # TF32 exists on CUDA only
+    assert make_prior(load_config(overrides=base), device="cpu").model.resolved_precision == "fp32"
+    with pytest.raises(ConfigError):
+        load_config(overrides=base + ["prior.precision=fp8"])

@@ -11,7 +11,7 @@ import pytest
 from factors import sim3
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.ply import read_ply
-from gtsam_mamd.submap.format import SubmapData
+from gtsam_mamd.submap.format import Manifest, SubmapData
 from gtsam_mamd.submap.writer import write_submap
 
 H, W = 6, 8
@@ -26,7 +26,7 @@ def _submap(use_calib: bool) -> SubmapData:
     T = sim3.make(sim3.exp(np.array([0.1, -0.2, 0.05, 0, 0, 0, 0]))[:3, :3], [0.5, 0.1, -0.3], 1.3)
     frames = {"frame_index": np.array([0]), "timestamp": np.array([0.0]), "kf": np.array([0]),
               "T_kf": np.eye(4)[None], "status": np.array([0], np.int8)}
-    return SubmapData(manifest={"camera": CAMERA.to_dict(), "config": {"use_calib": use_calib}}, kf_id=np.array([0]),
+    return SubmapData(manifest=Manifest(use_calib=use_calib, camera=CAMERA), kf_id=np.array([0]),
                       frame_index=np.array([0]), timestamp=np.array([0.0]), T_wc=T[None], X=X[None].astype(np.float16),
                       C=np.full((1, H, W), 5.0, np.float16), N=np.array([1], np.int32),
                       rgb=np.zeros((1, H, W, 3), np.uint8), encodings={}, retrieval=[np.zeros((1, 4), np.float32)],
@@ -55,6 +55,6 @@ def test_exported_map_lies_on_the_keyframe_rays_in_calibrated_mode(use_calib, tm
         np.testing.assert_array_equal(data.points(0), data.X[0].astype(np.float64))
 
 
-def test_a_manifest_without_config_is_uncalibrated():
-    data = dataclasses.replace(_submap(True), manifest={"camera": CAMERA.to_dict()})
+def test_a_default_manifest_is_uncalibrated():
+    data = dataclasses.replace(_submap(True), manifest=Manifest(camera=CAMERA))
     assert not data.calibrated

@@ -62,9 +62,9 @@ def _agent(spec, out: Path, prior_name: str, overrides, calib: bool = False) -> 
     wall = time.perf_counter() - t0
     _, gt = _gt(spec, cfg)
     m = run.manifest
-    n = m["counts"]["frames"]
-    row = {"frames": n, "lost": m["counts"]["lost"], "keyframes": m["counts"]["keyframes"], "wall_s": round(wall, 1),
-           "ms_per_frame": {k: round(1e3 * v / n, 1) for k, v in m["timings"].items()}}
+    n = m.counts.frames
+    row = {"frames": n, "lost": m.counts.lost, "keyframes": m.counts.keyframes, "wall_s": round(wall, 1),
+           "ms_per_frame": {k: round(1e3 * v / n, 1) for k, v in m.timings.items()}}
     for subset, name in (("kf", "keyframes.txt"), ("frames", "trajectory.txt")):
         est = Trajectory.read(out / name)
         for al in ("se3", "sim3"):
@@ -88,8 +88,7 @@ def _recon(submap: Path, spec, protocols: dict, calibrated_too: bool = False) ->
     T = ate(gt, kfs, "sim3").T_align
     clouds = {"map": map_points(data)[0]}
     if calibrated_too:
-        config = dict(data.manifest["config"], use_calib=False)
-        raw = dataclasses.replace(data, manifest=dict(data.manifest, use_calib=False, config=config))
+        raw = dataclasses.replace(data, manifest=dataclasses.replace(data.manifest, use_calib=False))
         clouds["predicted pointmap (not on the rays)"] = map_points(raw)[0]
     reference = keyframe_gt_cloud(seq, gt, kfs.timestamps)
     out = {}

@@ -1,12 +1,40 @@
-"""Keyframe retrieval: a FAISS-backed index over per-keyframe local descriptors, for several agents.
+"""Keyframe retrieval over the keyframes of several agents, by two methods behind one API.
 
-``KeyframeIndex(dim)`` takes any (T, dim) float descriptors per keyframe, answers
-``query(descriptors, k, min_score, exclude, agents)`` with :class:`Hit` objects scored in [0, 1], and
-saves to / loads from a directory. This package depends only on numpy and faiss.
+- :class:`KeyframeIndex` (``trainingfree-fallback``): any (T, dim) float descriptors per keyframe, a
+  FAISS shortlist by mean descriptor re-ranked by a selective match kernel, scores in [0, 1]
+  (:mod:`retrieval.scoring`).
+- :class:`AsmkIndex` (``asmk``): MASt3R-SfM's ASMK over a visual-word :class:`Codebook`, with FAISS
+  assigning descriptors to words, scores in [0, 1] on the ASMK scale (:mod:`retrieval.asmk`).
+
+Both answer ``add(keyframe_id, agent_id, descriptors)``, ``query(descriptors, k, min_score, exclude,
+agents)`` with :class:`Hit` objects, and ``save(path)``; :func:`load_index` reads either back. This
+package depends only on numpy and faiss.
 """
 
+from pathlib import Path
+from typing import Optional, Union
+
+from retrieval import storage
+from retrieval.asmk import FORMAT as ASMK_FORMAT
+from retrieval.asmk import AsmkIndex, Codebook
 from retrieval.descriptors import unpack_binary
 from retrieval.errors import IndexFileError
-from retrieval.index import Hit, KeyframeIndex
+from retrieval.index import KeyframeIndex
+from retrieval.query import Hit
 
-__all__ = ["Hit", "IndexFileError", "KeyframeIndex", "unpack_binary"]
+
+def load_index(path: Union[str, Path], codebook: Optional[Codebook] = None) -> Union[KeyframeIndex, AsmkIndex]:
+    """Read an index saved by either class; an ASMK index needs the ``codebook`` it was built with.
+
+    Raises:
+        IndexFileError: as the classes' ``load``, or an ASMK index and no codebook.
+    """
+    fmt = storage.read_meta(Path(path)).get("format")
+    if fmt == ASMK_FORMAT:
+        if codebook is None:
+            raise IndexFileError(f"retrieval index {path}: an ASMK index; loading it needs its codebook")
+        return AsmkIndex.load(path, codebook)
+    return KeyframeIndex.load(path)
+
+
+__all__ = ["AsmkIndex", "Codebook", "Hit", "IndexFileError", "KeyframeIndex", "load_index", "unpack_binary"]

@@ -20,7 +20,6 @@ it stays frozen from then on, saved with the index.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from numbers import Integral, Real
 from pathlib import Path
 from typing import Any, Iterable, Optional, Union
@@ -31,33 +30,9 @@ import numpy as np
 from retrieval import descriptors as desc
 from retrieval import ids, scoring, storage
 from retrieval.errors import IndexFileError
+from retrieval.query import Hit, agent_list, excluded_ids, finite_number, positive_int, ranked_hits
 
-
-@dataclass(frozen=True)
-class Hit:
-    """A retrieved keyframe and its similarity score in [0, 1] (see :mod:`retrieval.scoring`)."""
-
-    keyframe_id: int
-    agent_id: int
-    score: float
-
-
-def _positive_int(value: object, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, Integral) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
-
-
-def _pair(value: object) -> tuple[int, int]:
-    if not isinstance(value, (tuple, list)) or len(value) != 2:
-        raise ValueError(f"exclude must hold (agent_id, keyframe_id) pairs, got {value!r}")
-    return value[0], value[1]
-
-
-def _agent_list(agents: object) -> list[int]:
-    if isinstance(agents, (Integral, str, bytes)) or not isinstance(agents, Iterable):
-        raise ValueError(f"agents must be an iterable of agent ids (e.g. [a]) or None, got {agents!r}")
-    return [ids.pack(a, 0) >> ids.AGENT_SHIFT for a in agents]
+__all__ = ["Hit", "KeyframeIndex"]
 
 
 class KeyframeIndex:
@@ -89,10 +64,10 @@ class KeyframeIndex:
 
     def _configure(self, dim: int, proj_dim: int, max_tokens: int, shortlist: int, alpha: float, seed: int) -> None:
         """Validate and set the parameters, and start empty (``projection`` is set by the caller)."""
-        self.dim = _positive_int(dim, "dim")
-        self.proj_dim = _positive_int(proj_dim, "proj_dim")
-        self.max_tokens = _positive_int(max_tokens, "max_tokens")
-        self.shortlist = _positive_int(shortlist, "shortlist")
+        self.dim = positive_int(dim, "dim")
+        self.proj_dim = positive_int(proj_dim, "proj_dim")
+        self.max_tokens = positive_int(max_tokens, "max_tokens")
+        self.shortlist = positive_int(shortlist, "shortlist")
         if isinstance(alpha, bool) or not isinstance(alpha, Real) or not np.isfinite(alpha) or alpha <= 0:
             raise ValueError(f"alpha must be a positive number, got {alpha!r}")
         self.alpha = float(alpha)
@@ -164,12 +139,11 @@ class KeyframeIndex:
 
         Ties are broken by agent id, then keyframe id, so results are deterministic.
         """
-        k = _positive_int(k, "k")
-        if isinstance(min_score, bool) or not isinstance(min_score, Real) or not np.isfinite(min_score):
-            raise ValueError(f"min_score must be a finite number, got {min_score!r}")
+        k = positive_int(k, "k")
+        min_score = finite_number(min_score, "min_score")
         query = desc.encode(desc.as_descriptors(descriptors, self.dim), self.projection, self.max_tokens)
-        excluded = np.array([ids.pack(*_pair(pair)) for pair in exclude], dtype=np.int64)
-        agents = None if agents is None else _agent_list(agents)
+        excluded = excluded_ids(exclude)
+        agents = agent_list(agents)
         if len(self) == 0 or agents == []:
             return []
         selector = ids.selector(agents, excluded)
@@ -180,13 +154,7 @@ class KeyframeIndex:
         if not shortlisted:
             return []
         values = scoring.scores(query.tokens, [self._tokens[self._rows[i]] for i in shortlisted], self.alpha)
-        ranked = sorted(zip(shortlisted, values), key=lambda hit: (-hit[1], hit[0]))
-        hits = []
-        for fid, value in ranked[:k]:
-            if value > min_score:
-                agent_id, keyframe_id = ids.unpack(fid)
-                hits.append(Hit(keyframe_id=keyframe_id, agent_id=agent_id, score=float(value)))
-        return hits
+        return ranked_hits(np.array(shortlisted, dtype=np.int64), values, k, min_score)
 
     def _global_vectors(self, pooled: np.ndarray) -> np.ndarray:
         """(n, d') FAISS vectors of (n, d') mean descriptors: centred (once the centre is set), unit rows."""

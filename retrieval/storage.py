@@ -1,4 +1,5 @@
-"""Index directories on disk: ``meta.json``, ``arrays.npz`` and ``global.faiss``, written atomically.
+"""Index directories on disk: ``meta.json``, ``arrays.npz`` and (when the index has one) ``global.faiss``,
+written atomically.
 
 :func:`write` builds the directory under a temporary name beside ``path`` and renames it into place,
 so a reader never sees a half-written index. When ``path`` already holds an index, the old directory
@@ -15,7 +16,7 @@ import shutil
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import faiss
 import numpy as np
@@ -34,8 +35,8 @@ def _write_synced(path: Path, write: Any) -> None:
         os.fsync(f.fileno())
 
 
-def write(path: Path, meta: dict, arrays: dict[str, np.ndarray], index: faiss.Index) -> Path:
-    """Write an index directory at ``path`` atomically; returns ``path``.
+def write(path: Path, meta: dict, arrays: dict[str, np.ndarray], index: Optional[faiss.Index] = None) -> Path:
+    """Write an index directory at ``path`` atomically (``global.faiss`` only when ``index`` is given); returns it.
 
     Raises:
         IndexFileError: ``path`` exists and is not an index directory (it is never overwritten).
@@ -47,7 +48,8 @@ def write(path: Path, meta: dict, arrays: dict[str, np.ndarray], index: faiss.In
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
         _write_synced(tmp / ARRAYS, lambda f: np.savez(f, **arrays))
-        faiss.write_index(index, str(tmp / GLOBAL))
+        if index is not None:
+            faiss.write_index(index, str(tmp / GLOBAL))
         _write_synced(tmp / META, lambda f: f.write(json.dumps(meta, indent=2).encode()))
         if path.exists():
             old = tmp.with_suffix(".old")
@@ -62,29 +64,44 @@ def write(path: Path, meta: dict, arrays: dict[str, np.ndarray], index: faiss.In
     return path
 
 
-def read(path: Path) -> tuple[dict, dict[str, np.ndarray], faiss.Index]:
-    """``(meta, arrays, faiss index)`` of the index directory at ``path``.
+def read_meta(path: Path) -> dict:
+    """The ``meta.json`` object of the index directory at ``path``.
 
     Raises:
-        IndexFileError: the directory or one of its files is missing or does not parse.
+        IndexFileError: no such directory, or no readable JSON object in ``meta.json``.
     """
     path = Path(path)
     if not path.is_dir():
         raise IndexFileError(f"retrieval index {path}: no such directory")
-    for name in (META, ARRAYS, GLOBAL):
-        if not (path / name).is_file():
-            raise IndexFileError(f"retrieval index {path}: missing {name}")
+    if not (path / META).is_file():
+        raise IndexFileError(f"retrieval index {path}: missing {META}")
     try:
         meta = json.loads((path / META).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise IndexFileError(f"retrieval index {path}: unreadable {META} ({e})") from None
     if not isinstance(meta, dict):
         raise IndexFileError(f"retrieval index {path}: {META} is not a JSON object")
+    return meta
+
+
+def read(path: Path, with_global: bool = True) -> tuple[dict, dict[str, np.ndarray], Optional[faiss.Index]]:
+    """``(meta, arrays, faiss index)`` of the index directory at ``path`` (index None unless ``with_global``).
+
+    Raises:
+        IndexFileError: the directory or one of its files is missing or does not parse.
+    """
+    path = Path(path)
+    for name in (META, ARRAYS, GLOBAL) if with_global else (META, ARRAYS):
+        if path.is_dir() and not (path / name).is_file():
+            raise IndexFileError(f"retrieval index {path}: missing {name}")
+    meta = read_meta(path)
     try:
         with np.load(path / ARRAYS, allow_pickle=False) as npz:
             arrays = {name: npz[name] for name in npz.files}
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
         raise IndexFileError(f"retrieval index {path}: corrupt {ARRAYS} ({e})") from None
+    if not with_global:
+        return meta, arrays, None
     try:
         index = faiss.read_index(str(path / GLOBAL))
     except RuntimeError as e:

@@ -32,7 +32,7 @@ import numpy as np
 from retrieval import descriptors as desc
 from retrieval import ids, storage
 from retrieval.errors import IndexFileError
-from retrieval.query import Hit, agent_list, excluded_ids, finite_number, positive_int, ranked_hits
+from retrieval.query import Hit, KeyframeSet, agent_list, excluded_ids, finite_number, positive_int, ranked_hits
 
 FORMAT = "retrieval-asmk-index"
 VERSION = 1
@@ -103,7 +103,7 @@ def _number(value: object, name: str, low: float, high: float) -> float:
     return float(value)
 
 
-class AsmkIndex:
+class AsmkIndex(KeyframeSet):
     """Incremental ASMK index over (T, d) float descriptor sets, one set per keyframe, for several agents.
 
     Args:
@@ -151,17 +151,6 @@ class AsmkIndex:
         """Bytes held by the inverted file (word id, keyframe row and bits per entry)."""
         n = self._n_entries
         return n * (self.bytes_per_word + 16)
-
-    def __len__(self) -> int:
-        return len(self._ids)
-
-    def __contains__(self, key: tuple[int, int]) -> bool:
-        """Whether ``(agent_id, keyframe_id)`` is in the index."""
-        return ids.pack(*key) in self._rows
-
-    def keyframes(self) -> list[tuple[int, int]]:
-        """``(agent_id, keyframe_id)`` of every keyframe, in insertion order."""
-        return [ids.unpack(i) for i in self._ids]
 
     def _words(self, x: np.ndarray, m: int) -> np.ndarray:
         """(T, m) nearest words of validated descriptors, from the last query's assignment when it matches."""

@@ -30,12 +30,12 @@ import numpy as np
 from retrieval import descriptors as desc
 from retrieval import ids, scoring, storage
 from retrieval.errors import IndexFileError
-from retrieval.query import Hit, agent_list, excluded_ids, finite_number, positive_int, ranked_hits
+from retrieval.query import Hit, KeyframeSet, agent_list, excluded_ids, finite_number, positive_int, ranked_hits
 
 __all__ = ["Hit", "KeyframeIndex"]
 
 
-class KeyframeIndex:
+class KeyframeIndex(KeyframeSet):
     """Incremental retrieval index over (T, dim) float descriptor sets, one set per keyframe.
 
     Args:
@@ -86,17 +86,6 @@ class KeyframeIndex:
     def reduced_dim(self) -> int:
         """Dimension d' of stored vectors: ``min(dim, proj_dim)``."""
         return min(self.dim, self.proj_dim)
-
-    def __len__(self) -> int:
-        return len(self._ids)
-
-    def __contains__(self, key: tuple[int, int]) -> bool:
-        """Whether ``(agent_id, keyframe_id)`` is in the index."""
-        return ids.pack(*key) in self._rows
-
-    def keyframes(self) -> list[tuple[int, int]]:
-        """``(agent_id, keyframe_id)`` of every keyframe, in insertion order."""
-        return [ids.unpack(i) for i in self._ids]
 
     def add(self, keyframe_id: int, agent_id: int, descriptors: Any) -> None:
         """Insert a keyframe's (T, dim) float descriptors (numpy or torch, any float dtype).

@@ -63,3 +63,21 @@ def ranked_hits(fids: np.ndarray, values: np.ndarray, k: int, min_score: float) 
             agent_id, keyframe_id = ids.unpack(fid)
             hits.append(Hit(keyframe_id=keyframe_id, agent_id=agent_id, score=float(value)))
     return hits
+
+
+class KeyframeSet:
+    """The keyframe bookkeeping both indexes share: FAISS ids ``_ids`` in insertion order, ``_rows`` id -> row."""
+
+    _ids: list[int]
+    _rows: dict[int, int]
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def __contains__(self, key: tuple[int, int]) -> bool:
+        """Whether ``(agent_id, keyframe_id)`` is in the index."""
+        return ids.pack(*key) in self._rows
+
+    def keyframes(self) -> list[tuple[int, int]]:
+        """``(agent_id, keyframe_id)`` of every keyframe, in insertion order."""
+        return [ids.unpack(i) for i in self._ids]

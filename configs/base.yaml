@@ -54,10 +54,16 @@ local_opt:
 
 retrieval:
   k: 3
-  # minimum selective-kernel score in [0, 1] (retrieval/scoring.py); null: the prior's own
+  # minimum score on the method's scale; null: the method's default. asmk: 5e-3 (MASt3R-SLAM's).
+  # trainingfree-fallback: selective-kernel score in [0, 1] (retrieval/scoring.py), the prior's own
   # (PointmapPrior.retrieval_min_score: 0.1 for encoder tokens, 0.2 for the rgbd prior's RootSIFT,
-  # from bench/retrieval.py). MASt3R-SLAM's ASMK threshold 5e-3 would admit every keyframe here.
+  # from bench/retrieval.py); ASMK's 5e-3 would admit every keyframe there.
   min_thresh: null
+  # asmk | trainingfree-fallback; null: asmk when a retrieval checkpoint is given
+  # (--retrieval-checkpoint or $MAST3R_RETRIEVAL_CHECKPOINT), else trainingfree-fallback
+  method: null
+  # true: the predecessor never takes one of the k retrieval slots (the old rule)
+  exclude_predecessor: false
 
 reloc:
   min_match_frac: 0.3

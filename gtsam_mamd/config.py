@@ -90,7 +90,15 @@ class RetrievalConfig:
     """Keyframe retrieval for loop edges and relocalisation (spec §7.1-§7.2)."""
 
     k: int = 3
+    #: Score threshold on the method's scale; None: the method's default (ASMK: 5e-3, as MASt3R-SLAM;
+    #: the fallback: the prior's ``PointmapPrior.retrieval_min_score``).
     min_thresh: Optional[float] = None
+    #: ``asmk`` (MASt3R's retrieval head and codebook, spec §7.1) or ``trainingfree-fallback`` (raw
+    #: descriptors, gtsam_mamd/prior/retrieval_method.py); None: asmk when a retrieval checkpoint is given.
+    method: Optional[str] = None
+    #: Keep the predecessor out of the k retrieval slots (every keyframe then gets up to k loop
+    #: candidates); False: the predecessor takes a slot when retrieved, as MASt3R-SLAM (spec §7.2-§7.3).
+    exclude_predecessor: bool = False
 
 
 @dataclass

@@ -83,6 +83,11 @@ class KeyframeIndex(KeyframeSet):
         self._global = faiss.IndexIDMap2(faiss.IndexFlatIP(self.reduced_dim))
 
     @property
+    def nbytes(self) -> int:
+        """Bytes held for the keyframes: float16 tokens, and the mean descriptors (stored and in FAISS)."""
+        return sum(t.nbytes for t in self._tokens) + 2 * sum(p.nbytes for p in self._pooled)
+
+    @property
     def reduced_dim(self) -> int:
         """Dimension d' of stored vectors: ``min(dim, proj_dim)``."""
         return min(self.dim, self.proj_dim)

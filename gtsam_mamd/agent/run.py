@@ -85,6 +85,7 @@ def build_manifest(slam: AgentSLAM, spec: SequenceSpec, sequence_len: int, prior
                      "frames": sequence_len},
         "prior": {"name": prior.name, "simulated": caps.simulated, "metric": caps.metric,
                   "descriptors": caps.descriptors, "needs_pose_guess": caps.needs_pose_guess},
+        "retrieval": {"method": slam.retrieval.method, "min_score": slam.retrieval.min_score},
         "use_calib": cfg.use_calib,
         "init_from_gt": bool(init_from_gt),
         "camera": camera_net.to_dict() if camera_net else None,

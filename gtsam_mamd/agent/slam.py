@@ -6,7 +6,10 @@ The state machine follows MASt3R-SLAM (spec §4, §6-§8), single-threaded and d
 - **TRACKING**: each frame is tracked against the current keyframe and fused into it. When the
   keyframe rule fires, the frame becomes a keyframe with the pointmap of its tracking pass; it gets
   an edge to its predecessor (always kept) and to the keyframes retrieval proposes (kept when both
-  directions reach ``local_opt.min_match_frac``); then the whole graph is optimised by LM.
+  directions reach ``local_opt.min_match_frac``); then the whole graph is optimised by LM. As in
+  MASt3R-SLAM (spec §7.2-§7.3) the query returns the top ``retrieval.k`` keyframes and the
+  predecessor may be one of them (``retrieval.exclude_predecessor`` keeps it out, so that every
+  keyframe gets up to k loop candidates).
 - **RELOC** (after tracking loss): each frame gets a mono prediction and is matched against the
   retrieved keyframes; it is accepted when every candidate (``reloc.strict``) or at least one reaches
   ``reloc.min_match_frac``. It then becomes a keyframe at the top candidate's pose, the graph is
@@ -34,8 +37,9 @@ from gtsam_mamd.frontend.tracking import FrameTracker
 from gtsam_mamd.graph.builder import optimize_keyframes
 from gtsam_mamd.graph.edges import Edge, match_pairs
 from gtsam_mamd.prior.base import PointmapPrior
+from gtsam_mamd.prior.retrieval_method import announce, choose
 from gtsam_mamd.timing import StageTimer
-from retrieval import KeyframeIndex
+from retrieval import AsmkIndex, KeyframeIndex
 
 
 class Mode(Enum):
@@ -100,15 +104,16 @@ class AgentSLAM:
         self.keyframes: list[Keyframe] = []
         self.edges: list[Edge] = []
         self.frames: list[FrameRecord] = []
-        self.index: Optional[KeyframeIndex] = None
+        self.index: Optional[KeyframeIndex | AsmkIndex] = None
         self.mode = Mode.INIT
         self.stats = AgentStats()
         self._T_last: Optional[np.ndarray] = None
         #: the last tracked inter-frame motion (camera f in camera f-1); None at the start and after a loss
         self._velocity: Optional[np.ndarray] = None
         self._T_w0 = np.eye(4) if T_w0 is None else np.asarray(T_w0, dtype=np.float64)
-        thresh = cfg.retrieval.min_thresh
-        self._min_score = prior.retrieval_min_score if thresh is None else float(thresh)
+        self.retrieval = choose(prior, cfg.retrieval.method, cfg.retrieval.min_thresh)
+        announce(self.retrieval)
+        self._min_score = self.retrieval.min_score
 
     # ------------------------------------------------------------------ per frame
     def process(self, frame: Frame) -> FrameRecord:
@@ -203,7 +208,7 @@ class AgentSLAM:
             enc = self.prior.encode(kf.frame)
         with self.timer.stage("retrieval"):
             if self.index is None:
-                self.index = KeyframeIndex(enc.retrieval.shape[1])
+                self.index = self.retrieval.new_index(enc.retrieval.shape[1])
             self.index.add(kf.id, self.agent_id, enc.retrieval)
 
     def _match(self, targets: list[Keyframe], kf: Keyframe, kind: str, guesses) -> list[Edge]:
@@ -218,9 +223,10 @@ class AgentSLAM:
         prev = self.keyframes[kf.id - 1]
         with self.timer.stage("prior"):
             enc = self.prior.encode(kf.frame)
+        exclude = [(self.agent_id, prev.id)] if self.cfg.retrieval.exclude_predecessor else []
         with self.timer.stage("retrieval"):
             hits = self.index.query(enc.retrieval, k=self.cfg.retrieval.k, min_score=self._min_score,
-                                    exclude=[(self.agent_id, prev.id)], agents=[self.agent_id])
+                                    exclude=exclude, agents=[self.agent_id])
         loop_ids = sorted({h.keyframe_id for h in hits} - {prev.id, kf.id})
         self._index_add(kf)
         seq = self._match([prev], kf, "sequential", [sim3.relative(prev.T_wc, kf.T_wc)])

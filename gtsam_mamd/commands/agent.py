@@ -33,7 +33,8 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
     cfg = run_config(args)
     spec = resolve_sequence(args.seq, data_root=args.data_root, fmt=args.format)
-    prior = make_prior(args.prior, checkpoint=args.checkpoint, device=args.device, seed=args.seed)
+    prior = make_prior(args.prior, checkpoint=args.checkpoint, device=args.device, seed=args.seed,
+                       retrieval_checkpoint=args.retrieval_checkpoint, retrieval_method=cfg.retrieval.method)
     if prior.capabilities.simulated:
         print("agent: prior 'simulated' fabricates network outputs from ground truth (a test tool)", file=sys.stderr)
     run = run_agent(spec, args.out, prior, cfg, progress=not args.quiet, publish_every=args.publish_every,

@@ -55,7 +55,8 @@ def cmd_fuse(args: argparse.Namespace) -> int:
 
     cfg = run_config(args)
     name = args.prior or (_wait_for_prior(args) if args.watch else _recorded_prior(args.agents))
-    prior = make_prior(name, checkpoint=args.checkpoint, device=args.device, seed=args.seed)
+    prior = make_prior(name, checkpoint=args.checkpoint, device=args.device, seed=args.seed,
+                       retrieval_checkpoint=args.retrieval_checkpoint, retrieval_method=cfg.retrieval.method)
     if prior.capabilities.simulated:
         print("fuse: prior 'simulated' fabricates network outputs from ground truth (a test tool)", file=sys.stderr)
     if args.watch:

@@ -13,6 +13,11 @@ def add_run_options(p: argparse.ArgumentParser, default_prior: Optional[str],
     p.add_argument("--checkpoint", default=None, metavar="PATH",
                    help="MASt3R checkpoint MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth "
                         "(default: $MAST3R_CHECKPOINT)")
+    p.add_argument("--retrieval-checkpoint", default=None, metavar="PATH",
+                   help="MASt3R's retrieval model MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric_retrieval_"
+                        "trainingfree.pth, its _codebook.pkl beside it: ASMK retrieval as in the paper "
+                        "(default: $MAST3R_RETRIEVAL_CHECKPOINT; without either, retrieval.method "
+                        "trainingfree-fallback)")
     p.add_argument("--config", default=None, metavar="FILE", help="run configuration YAML (default: configs/base.yaml)")
     p.add_argument("--calib", action="store_true", help="calibrated mode (configs/calib.yaml unless --config)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from gtsam_mamd.commands.options import add_run_options
@@ -36,12 +37,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     opts = RunOptions(prior=args.prior, checkpoint=args.checkpoint, config=args.config, overrides=tuple(args.overrides),
                       calib=args.calib, data_root=args.data_root, device=args.device, seed=args.seed,
-                      init_from_gt=args.init_from_gt, publish_every=args.publish_every)
+                      init_from_gt=args.init_from_gt, publish_every=args.publish_every,
+                      retrieval_checkpoint=args.retrieval_checkpoint)
     if args.prior == "mast3r":
         from gtsam_mamd.errors import CheckpointError
         from gtsam_mamd.prior.mast3r.prior import resolve_checkpoint
+        from gtsam_mamd.prior.retrieval_method import RETRIEVAL_CHECKPOINT_ENV
 
         opts.checkpoint = resolve_checkpoint(args.checkpoint)
+        opts.retrieval_checkpoint = args.retrieval_checkpoint or os.environ.get(RETRIEVAL_CHECKPOINT_ENV) or None
         if args.ray is None and not Path(opts.checkpoint).exists():  # fail once here, not in every agent
             raise CheckpointError(f"MASt3R checkpoint {opts.checkpoint}: no such file; pass --checkpoint PATH")
     res = run_pipeline(args.seqs, args.out, opts, workers=args.workers, ray_address=args.ray,

@@ -30,6 +30,7 @@ class RunOptions:
     seed: int = 0
     init_from_gt: bool = False
     publish_every: int = 0
+    retrieval_checkpoint: Optional[str] = None
 
     @property
     def needs_gpu(self) -> bool:
@@ -120,7 +121,8 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
     try:
         cfg = load_config(opts.config, opts.overrides, calib=opts.calib)
         spec = resolve_sequence(job.seq, data_root=opts.data_root, fmt=job.fmt)
-        prior = make_prior(opts.prior, checkpoint=opts.checkpoint, device=opts.device, seed=opts.seed)
+        prior = make_prior(opts.prior, checkpoint=opts.checkpoint, device=opts.device, seed=opts.seed,
+                           retrieval_checkpoint=opts.retrieval_checkpoint, retrieval_method=cfg.retrieval.method)
         run = run_agent(spec, job.out, prior, cfg, agent_id=job.agent_id, progress=False,
                         publish_every=opts.publish_every, init_from_gt=opts.init_from_gt)
     except MamdError as exc:

@@ -64,7 +64,8 @@ def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOp
     from gtsam_mamd.server.fuse import fuse
 
     cfg = load_config(options.config, options.overrides, calib=options.calib)
-    prior = make_prior(options.prior, checkpoint=options.checkpoint, device=options.device, seed=options.seed)
+    prior = make_prior(options.prior, checkpoint=options.checkpoint, device=options.device, seed=options.seed,
+                       retrieval_checkpoint=options.retrieval_checkpoint, retrieval_method=cfg.retrieval.method)
     fused = Store(out).child("fused").url
     published = [o.out for o in outcomes if Store(o.out).exists(MANIFEST)]
     if not published:

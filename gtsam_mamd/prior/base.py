@@ -82,6 +82,11 @@ class PointmapPrior(ABC):
     #: Retrieval score below which a keyframe is not a loop candidate (``retrieval.min_thresh: null``):
     #: token descriptors of unrelated views score ~0.03 and of overlapping views > 0.15 (bench/retrieval.py).
     retrieval_min_score: float = 0.1
+    #: The retrieval its ``Encoding.retrieval`` descriptors are made for (gtsam_mamd/prior/retrieval.py):
+    #: ``"asmk"`` when the prior carries MASt3R's retrieval head and codebook, else ``"trainingfree-fallback"``.
+    retrieval_method: str = "trainingfree-fallback"
+    #: The ``retrieval.Codebook`` of the ``asmk`` method; None for the fallback.
+    retrieval_codebook = None
 
     def __init__(self, device: Optional[torch.device | str] = None):
         if device is None:

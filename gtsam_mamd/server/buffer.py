@@ -1,7 +1,8 @@
 """The server's global keyframe buffer: every valid submap's keyframes under dense global ids.
 
 Each submap is read and verified (:func:`gtsam_mamd.submap.reader.read_submap`); one that is
-missing, incomplete, corrupted, made with another prior or otherwise unusable is recorded with its
+missing, incomplete, corrupted, made with another prior or with another retrieval method than the
+first usable one (their scores are not comparable) or otherwise unusable is recorded with its
 reason and left out, and the others are still loaded. Every keyframe is rebuilt as a
 :class:`~gtsam_mamd.frontend.keyframes.Keyframe` (network-resolution frame with the prior's stored
 encoding, agent-frame pose, canonical pointmap), so the shared graph builder and the matcher work on
@@ -25,6 +26,7 @@ from gtsam_mamd.errors import MamdError, SubmapError
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.prior.base import PointmapPrior
+from gtsam_mamd.prior.retrieval_method import FALLBACK
 from gtsam_mamd.submap.format import SubmapData
 from gtsam_mamd.submap.reader import read_submap
 
@@ -73,6 +75,7 @@ class GlobalBuffer:
         key_of: global id -> (agent name, keyframe id).
         gid_of: (agent name, keyframe id) -> global id.
         skipped: submaps that were left out.
+        retrieval_method: the retrieval method of every loaded submap (``retrieval.method``).
     """
 
     agents: list[AgentMap] = field(default_factory=list)
@@ -81,6 +84,7 @@ class GlobalBuffer:
     key_of: dict[int, KeyframeKey] = field(default_factory=dict)
     gid_of: dict[KeyframeKey, int] = field(default_factory=dict)
     skipped: list[Skipped] = field(default_factory=list)
+    retrieval_method: str = FALLBACK
 
     def __len__(self) -> int:
         return len(self.keyframes)
@@ -114,6 +118,20 @@ def _check_usable(data: SubmapData, url: str, prior: PointmapPrior) -> None:
     for key, arr in data.encodings.items():
         if len(arr) != K:
             raise SubmapError(f"{url}: encoding '{key}' has {len(arr)} entries for {K} keyframes")
+
+
+def retrieval_method(data: SubmapData) -> str:
+    """The retrieval method a submap's descriptors are made for (submaps before it was recorded: the fallback)."""
+    return str((data.manifest.get("retrieval") or {}).get("method") or FALLBACK)
+
+
+def _check_method(data: SubmapData, url: str, buf: GlobalBuffer) -> None:
+    """Raise SubmapError when the submap's retrieval method differs from the loaded submaps'."""
+    method = retrieval_method(data)
+    if buf.agents and method != buf.retrieval_method:
+        raise SubmapError(f"{url}: retrieval method {method}, but {buf.agents[0].url} uses {buf.retrieval_method}; "
+                          "their scores are not comparable, so one fusion cannot mix them (run every agent "
+                          "with the same retrieval.method)")
 
 
 def _keyframes(data: SubmapData, name: str, prior: PointmapPrior, first_gid: int) -> list[Keyframe]:
@@ -150,6 +168,7 @@ def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior) -
         try:
             data = read_submap(url)
             _check_usable(data, url, prior)
+            _check_method(data, url, buf)
             name = _agent_name(data, url, taken)
             kfs = _keyframes(data, name, prior, len(buf.keyframes))
         except MamdError as exc:
@@ -162,6 +181,8 @@ def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior) -
             buf.key_of[kf.id] = (name, int(kf_id))
             buf.gid_of[(name, int(kf_id))] = kf.id
             agent.gids.append(kf.id)
+        if not buf.agents:
+            buf.retrieval_method = retrieval_method(data)
         buf.agents.append(agent)
         taken.add(name)
     return buf

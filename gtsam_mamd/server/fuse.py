@@ -39,6 +39,7 @@ from gtsam_mamd.data.ply import ply_bytes
 from gtsam_mamd.data.tum import format_tum
 from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.prior.base import PointmapPrior
+from gtsam_mamd.prior.retrieval_method import choose
 from gtsam_mamd.server.align import Alignment, estimate_alignment
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey, load_buffer
 from gtsam_mamd.server.loops import PairCache, Verified, build_index, propose, verify
@@ -273,8 +274,8 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
         reasons = "; ".join(f"{s.url}: {s.reason}" for s in buf.skipped) or "no submap given"
         raise SubmapError(f"nothing to fuse: {reasons}")
     with timer.stage("retrieval"):
-        min_score = prior.retrieval_min_score if cfg.server.min_score is None else float(cfg.server.min_score)
-        candidates = propose(buf, cfg.server, min_score, build_index(buf), extra_candidates)
+        setup = choose(prior, buf.retrieval_method, cfg.server.min_score, encodes=False)
+        candidates = propose(buf, cfg.server, setup.min_score, build_index(buf, setup), extra_candidates)
     with timer.stage("edges"):
         verified = verify(buf, candidates, prior, cfg, cache)
     accepted = [v.edge for v in verified if v.accepted]

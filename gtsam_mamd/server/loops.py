@@ -7,7 +7,8 @@ wins, in this order):
   graph);
 - ``agent``: the agent's own edges (``edges.json``; the submap stores only which pairs, so they are
   decoded and matched again);
-- ``retrieval``: one :class:`retrieval.KeyframeIndex` over all keyframes; every keyframe queries
+- ``retrieval``: one retrieval index over all keyframes (the submaps' method,
+  gtsam_mamd/prior/retrieval_method.py); every keyframe queries
   its own agent (skipping itself and its ``intra_exclude`` neighbours) and, separately, all other
   agents;
 - ``injected``: pairs the caller adds (tests inject wrong loops this way).
@@ -29,8 +30,9 @@ from gtsam_mamd.config import Config, ServerConfig
 from gtsam_mamd.errors import ConfigError
 from gtsam_mamd.graph.edges import Edge, match_pairs
 from gtsam_mamd.prior.base import PointmapPrior
+from gtsam_mamd.prior.retrieval_method import Retrieval
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey
-from retrieval import KeyframeIndex
+from retrieval import AsmkIndex, KeyframeIndex
 
 #: Candidate sources, in order of precedence.
 SOURCES = ("predecessor", "agent", "retrieval", "injected")
@@ -124,19 +126,23 @@ def _kind(buf: GlobalBuffer, i: int, j: int) -> str:
     return "sequential" if abs(gids.index(i) - gids.index(j)) == 1 else "loop"
 
 
-def build_index(buf: GlobalBuffer) -> KeyframeIndex:
-    """One retrieval index over all keyframes: keyframe id = global id, agent id = buffer index."""
+def build_index(buf: GlobalBuffer, setup: Optional[Retrieval] = None) -> KeyframeIndex | AsmkIndex:
+    """One retrieval index over all keyframes: keyframe id = global id, agent id = buffer index.
+
+    Args:
+        setup: the retrieval method (default: the fallback, whatever the submaps').
+    """
     dims = {buf.agent(g).data.retrieval[0].shape[1] for g in buf.keyframes}
     if len(dims) != 1:
         raise ConfigError(f"the submaps' retrieval descriptors differ in dimension ({sorted(dims)}); "
                           "fuse only submaps made with one prior")
-    index = KeyframeIndex(dims.pop())
+    index = KeyframeIndex(dims.pop()) if setup is None else setup.new_index(dims.pop())
     for gid, kf in buf.keyframes.items():
         index.add(gid, buf.agent_of[gid], kf.frame.encoding.retrieval)
     return index
 
 
-def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Optional[KeyframeIndex] = None,
+def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Optional[KeyframeIndex | AsmkIndex] = None,
             extra: Iterable[tuple[KeyframeKey, KeyframeKey]] = ()) -> list[Candidate]:
     """All candidate edges, de-duplicated per unordered pair, in a deterministic order.
 

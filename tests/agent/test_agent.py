@@ -93,3 +93,29 @@ def test_cli_reports_missing_checkpoint_and_unknown_sequence(capsys, tmp_path, m
     err = capsys.readouterr().err
     assert "unknown sequence 'synth_agnet1'" in err and "synth_agent1" in err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_the_predecessor_takes_a_retrieval_slot_unless_excluded(synth_root, monkeypatch):
+    """Spec §7.2: a new keyframe queries the top k with its predecessor allowed; the old rule excludes it."""
+    from retrieval import KeyframeIndex
+
+    calls = []
+    query = KeyframeIndex.query
+
+    def spy(self, descriptors, k=3, min_score=0.0, exclude=(), agents=None):
+        calls.append(list(exclude))
+        return query(self, descriptors, k=k, min_score=min_score, exclude=exclude, agents=agents)
+
+    monkeypatch.setattr(KeyframeIndex, "query", spy)
+    for exclude in (False, True):
+        cfg = load_config(overrides=SYNTH_OVERRIDES + (f"retrieval.exclude_predecessor={str(exclude).lower()}",))
+        seq = open_sequence(resolve_sequence("synth_agent1", data_root=synth_root), cfg.dataset)
+        slam = AgentSLAM(make_prior("simulated", device="cpu"), cfg)
+        calls.clear()
+        for frame, _ in list(network_frames(seq, cfg))[:24]:
+            slam.process(frame)
+        assert len(slam.keyframes) >= 3 and len(calls) == len(slam.keyframes) - 1
+        want = [[(0, n)] for n in range(len(calls))] if exclude else [[]] * len(calls)
+        assert calls == want
+        sequential = [e for e in slam.edges if e.kind == "sequential"]
+        assert len(sequential) == len(slam.keyframes) - 1

@@ -135,8 +135,15 @@ def _first_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"
 
 
-def _read_pth(path: Path) -> tuple[dict[str, torch.Tensor], str]:
-    """(state_dict, model string) of an official ``.pth``; tensors are memory-mapped."""
+def read_pth_dict(path: Path, what: str = "MASt3R") -> dict[str, Any]:
+    """The ``{'model': state_dict, 'args': ...}`` dict of an official ``.pth``, tensors memory-mapped.
+
+    ``torch.load(weights_only=True)`` admits only tensors, plain containers and ``argparse.Namespace``.
+
+    Raises:
+        CheckpointError: not a readable checkpoint, a pickled object outside the allow-list, no
+            ``model`` state_dict of tensors or no ``args`` (``what`` names the kind of checkpoint).
+    """
     try:
         with torch.serialization.safe_globals([argparse.Namespace]):
             ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
@@ -151,16 +158,26 @@ def _read_pth(path: Path) -> tuple[dict[str, torch.Tensor], str]:
         raise CheckpointError(f"{path}: not a readable PyTorch checkpoint ({_first_line(exc)})") from None
     if not isinstance(ckpt, dict) or "model" not in ckpt or "args" not in ckpt:
         found = sorted(map(str, ckpt))[:8] if isinstance(ckpt, dict) else type(ckpt).__name__
-        raise CheckpointError(f"{path}: not a MASt3R checkpoint: expected a dict with 'model' and 'args', "
+        raise CheckpointError(f"{path}: not a {what} checkpoint: expected a dict with 'model' and 'args', "
                               f"found {found}")
-    args = ckpt["args"]
-    model_str = args.get("model") if isinstance(args, dict) else getattr(args, "model", None)
-    if not isinstance(model_str, str):
-        raise CheckpointError(f"{path}: not a MASt3R checkpoint: 'args' has no 'model' constructor string")
     state = ckpt["model"]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise CheckpointError(f"{path}: not a MASt3R checkpoint: 'model' is not a state_dict of tensors")
-    return state, model_str
+        raise CheckpointError(f"{path}: not a {what} checkpoint: 'model' is not a state_dict of tensors")
+    return ckpt
+
+
+def checkpoint_arg(args: Any, name: str, default: Any = None) -> Any:
+    """Argument ``name`` of a checkpoint's ``args`` (an ``argparse.Namespace`` or a dict)."""
+    return args.get(name, default) if isinstance(args, dict) else getattr(args, name, default)
+
+
+def _read_pth(path: Path) -> tuple[dict[str, torch.Tensor], str]:
+    """(state_dict, model string) of an official ``.pth``; tensors are memory-mapped."""
+    ckpt = read_pth_dict(path)
+    model_str = checkpoint_arg(ckpt["args"], "model")
+    if not isinstance(model_str, str):
+        raise CheckpointError(f"{path}: not a MASt3R checkpoint: 'args' has no 'model' constructor string")
+    return ckpt["model"], model_str
 
 
 _SAFETENSORS_DTYPES = {"F32": torch.float32, "F16": torch.float16, "BF16": torch.bfloat16, "F64": torch.float64}
@@ -227,10 +244,9 @@ def _complete_aliases(state: dict[str, torch.Tensor], source: Path) -> dict[str,
     return state
 
 
-def _assign_weights(model: Mast3r, state: dict[str, torch.Tensor], source: Path) -> None:
-    """Strictly assign ``state`` to a meta-device ``model``, with errors that name the keys."""
-    state = _complete_aliases(state, source)
-    expected = model.state_dict()
+def state_dict_problems(expected: dict[str, torch.Tensor], state: dict[str, torch.Tensor]) -> list[str]:
+    """What keeps ``state`` from loading strictly into a module whose state_dict is ``expected``:
+    missing and unexpected keys, shape mismatches and non-floating tensors, each naming keys."""
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
     wrong = sorted(k for k in set(expected) & set(state) if tuple(expected[k].shape) != tuple(state[k].shape))
@@ -245,6 +261,13 @@ def _assign_weights(model: Mast3r, state: dict[str, torch.Tensor], source: Path)
     bad_dtype = [k for k in state if not state[k].is_floating_point()]
     if bad_dtype:
         problems.append(f"non-floating tensor(s): {', '.join(bad_dtype[:4])}")
+    return problems
+
+
+def _assign_weights(model: Mast3r, state: dict[str, torch.Tensor], source: Path) -> None:
+    """Strictly assign ``state`` to a meta-device ``model``, with errors that name the keys."""
+    state = _complete_aliases(state, source)
+    problems = state_dict_problems(model.state_dict(), state)
     if problems:
         raise CheckpointError(f"{source}: weights do not match the architecture in its arguments: "
                               + "; ".join(problems))

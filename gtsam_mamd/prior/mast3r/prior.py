@@ -20,8 +20,11 @@ from gtsam_mamd.prior.base import Encoding, PairPrediction, PointmapPrior, Prior
 from gtsam_mamd.prior.mast3r.checkpoint import CHECKPOINT_NAME, load_mast3r
 from gtsam_mamd.prior.mast3r.heads import ViewOutput
 from gtsam_mamd.prior.mast3r.model import Mast3r
+from gtsam_mamd.prior.mast3r.retrieval import RetrievalModel, load_retrieval
+from retrieval import Codebook
 
 CHECKPOINT_ENV = "MAST3R_CHECKPOINT"
+RETRIEVAL_CHECKPOINT_ENV = "MAST3R_RETRIEVAL_CHECKPOINT"
 
 
 def resolve_checkpoint(checkpoint: Optional[str | os.PathLike]) -> str:
@@ -48,7 +51,7 @@ def _prediction(first: ViewOutput, second: ViewOutput, b: int) -> PairPrediction
                           X_ji=second.X[b], C_ji=second.C[b], D_ji=second.D[b], Q_ji=second.Q[b])
 
 
-#: Encoder tokens per keyframe kept for retrieval (largest L2 norm first).
+#: Encoder tokens per keyframe kept for the fallback retrieval (largest L2 norm first).
 RETRIEVAL_TOKENS = 300
 
 
@@ -61,9 +64,13 @@ class Mast3rPrior(PointmapPrior):
         model: an already built network (e.g. shared by several agents); ``checkpoint`` is then unused.
         precision: encoder/decoder autocast precision, see ``Mast3r`` (default ``"auto"``: fp16 on
             CUDA, fp32 on CPU; a shared ``model`` keeps its own unless this is given).
-        retrieval_tokens: how many encoder tokens, largest L2 norm first, go to ``Encoding.retrieval``
-            (None: all of them).
+        retrieval_tokens: for the ``trainingfree-fallback`` retrieval, how many encoder tokens, largest
+            L2 norm first, go to ``Encoding.retrieval`` (None: all of them).
         batch_size: pairs per batched decode in ``pairs_symmetric`` (each pair decodes two orders).
+        retrieval_checkpoint: MASt3R's retrieval head (``..._retrieval_trainingfree.pth``, its codebook
+            beside it): ``Encoding.retrieval`` is then the head's output on the encoder tokens and the
+            retrieval method is ``asmk``. None: the fallback (raw encoder tokens).
+        retrieval: an already loaded retrieval head and codebook (shared); ``retrieval_checkpoint`` is then unused.
     """
 
     name = "mast3r"
@@ -71,7 +78,8 @@ class Mast3rPrior(PointmapPrior):
 
     def __init__(self, checkpoint: Optional[str | os.PathLike] = None, device: Optional[torch.device | str] = None,
                  *, model: Optional[Mast3r] = None, precision: Optional[str] = None,
-                 retrieval_tokens: Optional[int] = RETRIEVAL_TOKENS, batch_size: int = 4):
+                 retrieval_tokens: Optional[int] = RETRIEVAL_TOKENS, batch_size: int = 4,
+                 retrieval_checkpoint: Optional[str | os.PathLike] = None, retrieval: Optional[RetrievalModel] = None):
         if model is not None and device is None:
             device = model.device
         super().__init__(device)
@@ -88,6 +96,23 @@ class Mast3rPrior(PointmapPrior):
         self.model = model
         self.retrieval_tokens = retrieval_tokens
         self.batch_size = batch_size
+        if retrieval is None and retrieval_checkpoint is not None:
+            retrieval = load_retrieval(retrieval_checkpoint, model.config.enc_embed_dim, self.device)
+        elif retrieval is not None:
+            retrieval.head.to(self.device)
+        self.retrieval = retrieval
+        self._codebook = None
+
+    @property
+    def retrieval_method(self) -> str:
+        return "trainingfree-fallback" if self.retrieval is None else "asmk"
+
+    @property
+    def retrieval_codebook(self) -> Optional[Codebook]:
+        """The ``retrieval.Codebook`` (FAISS index over the words) of the loaded retrieval model, built once."""
+        if self.retrieval is not None and self._codebook is None:
+            self._codebook = Codebook(self.retrieval.centroids)
+        return self._codebook
 
     def _check_frame(self, frame: Frame) -> None:
         rgb = frame.rgb
@@ -104,6 +129,10 @@ class Mast3rPrior(PointmapPrior):
     def _encode(self, frame: Frame) -> Encoding:
         self._check_frame(frame)
         feat = self.model.encode(normalise_rgb(frame.rgb, self.device))[0]
+        if self.retrieval is not None:
+            tokens, _ = self.retrieval.head(feat)
+            return Encoding(arrays={"feat": feat.half().cpu().numpy()}, retrieval=tokens.cpu().numpy(),
+                            tensors={"feat": feat})
         rows = self._retrieval_rows(feat)
         return Encoding(arrays={"feat": feat.half().cpu().numpy()}, retrieval=feat[rows].float().cpu().numpy(),
                         retrieval_rows=("feat", rows.cpu().numpy().astype(np.int32)), tensors={"feat": feat})

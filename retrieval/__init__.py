@@ -14,13 +14,13 @@ package depends only on numpy and faiss.
 from pathlib import Path
 from typing import Optional, Union
 
-from retrieval import storage
-from retrieval.asmk import FORMAT as ASMK_FORMAT
-from retrieval.asmk import AsmkIndex, Codebook
-from retrieval.descriptors import unpack_binary
-from retrieval.errors import IndexFileError
-from retrieval.index import KeyframeIndex
-from retrieval.query import Hit
+from . import storage
+from .asmk import FORMAT as ASMK_FORMAT
+from .asmk import AsmkIndex, Codebook
+from .descriptors import unpack_binary
+from .errors import IndexFileError
+from .index import KeyframeIndex
+from .query import Hit
 
 
 def load_index(path: Union[str, Path], codebook: Optional[Codebook] = None) -> Union[KeyframeIndex, AsmkIndex]:

@@ -29,10 +29,10 @@ from typing import Any, Iterable, Optional, Union
 import faiss
 import numpy as np
 
-from retrieval import descriptors as desc
-from retrieval import ids, storage
-from retrieval.errors import IndexFileError
-from retrieval.query import Hit, KeyframeSet, agent_list, excluded_ids, finite_number, positive_int, ranked_hits
+from . import descriptors as desc
+from . import ids, storage
+from .errors import IndexFileError
+from .query import Hit, KeyframeSet, agent_list, excluded_ids, finite_number, positive_int, ranked_hits
 
 FORMAT = "retrieval-asmk-index"
 VERSION = 1

@@ -8,7 +8,7 @@ from typing import Iterable, Optional
 
 import numpy as np
 
-from retrieval import ids
+from . import ids
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import numpy as np
 from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.submap.format import FORMAT_NAME, FORMAT_VERSION, MANIFEST, SubmapData, sha256
 from gtsam_mamd.submap.store import Store, load_npz
-from retrieval import IndexFileError, KeyframeIndex
+from retrieval import AsmkIndex, IndexFileError, KeyframeIndex, load_index
 
 _KEYFRAME_KEYS = ("kf_id", "frame_index", "timestamp", "T_wc", "X", "C", "N", "rgb")
 _FRAME_KEYS = ("frame_index", "timestamp", "kf", "T_kf", "status")
@@ -68,7 +68,8 @@ def read_submap(url: Union[str, Path], load_index: bool = False) -> SubmapData:
 
     Args:
         url: submap folder (path or fsspec URL).
-        load_index: also load the agent's saved retrieval index.
+        load_index: also load the agent's saved retrieval index (the fallback's; an ASMK index needs its
+            codebook, see ``retrieval.load_index``, and is refused here).
 
     Raises:
         SubmapError: naming the submap and the file that is missing, corrupted or malformed.
@@ -137,7 +138,7 @@ def _retrieval(store: Store, enc: dict, encodings: dict, K: int):
     return [flat[offsets[k]:offsets[k + 1]].astype(np.float32) for k in range(K)], None
 
 
-def _load_index(store: Store, manifest: dict, payload: str) -> KeyframeIndex:
+def _load_index(store: Store, manifest: dict, payload: str) -> KeyframeIndex | AsmkIndex:
     prefix = f"{payload}/retrieval/"
     rels = [rel for rel in manifest.get("files", {}) if rel.startswith(prefix)]
     if not rels:
@@ -149,6 +150,6 @@ def _load_index(store: Store, manifest: dict, payload: str) -> KeyframeIndex:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_bytes(_checked(store, manifest, rel))
         try:
-            return KeyframeIndex.load(root)
+            return load_index(root)
         except IndexFileError as exc:
             raise SubmapError(f"{store.url}: retrieval index: {exc}") from None

@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Optional, Union
 
+from gtsam_mamd.config import RetrievalIndexConfig
 from gtsam_mamd.errors import ConfigError
 from gtsam_mamd.prior.base import PointmapPrior
 from retrieval import AsmkIndex, Codebook, KeyframeIndex
@@ -68,14 +69,14 @@ class Retrieval:
     min_score: float
     codebook: Optional[Codebook] = None
 
-    def new_index(self, dim: int) -> Union[AsmkIndex, KeyframeIndex]:
-        """An empty index for (T, dim) descriptors.
+    def new_index(self, dim: int, fallback: Optional[RetrievalIndexConfig] = None) -> Union[AsmkIndex, KeyframeIndex]:
+        """An empty index for (T, dim) descriptors (``fallback``: the fallback index's parameters).
 
         Raises:
             ConfigError: ``asmk`` descriptors whose dimension is not the codebook's.
         """
         if self.method == FALLBACK:
-            return KeyframeIndex(dim)
+            return KeyframeIndex(dim, **asdict(fallback or RetrievalIndexConfig()))
         if dim != self.codebook.dim:
             raise ConfigError(f"asmk retrieval: descriptors are {dim}-d but the codebook's words are {self.codebook.dim}-d")
         return AsmkIndex(self.codebook)

@@ -185,13 +185,15 @@ def tiny_mast3r(tmp_path_factory):
 def test_the_prior_runs_the_head_on_the_encoder_tokens_it_computes_once(tmp_path, tiny_mast3r, monkeypatch):
     from tests.prior.test_mast3r_prior import frame
 
+    from gtsam_mamd.config import load_config
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.prior.retrieval_method import RETRIEVAL_CHECKPOINT_ENV, choose
     from retrieval import AsmkIndex
 
     path = write_retrieval(tmp_path)
     monkeypatch.setenv(RETRIEVAL_CHECKPOINT_ENV, str(path))
-    prior = make_prior("mast3r", checkpoint=tiny_mast3r, device="cpu")
+    cfg = load_config(overrides=(f'prior.checkpoint="{tiny_mast3r}"', 'prior.device="cpu"'))
+    prior = make_prior(cfg)
     assert prior.retrieval_method == "asmk" and prior.retrieval_codebook.size == 32
     calls = []
     encode = prior.model.encode
@@ -209,5 +211,6 @@ def test_the_prior_runs_the_head_on_the_encoder_tokens_it_computes_once(tmp_path
     assert isinstance(index, AsmkIndex)
     index.add(0, 0, enc.retrieval)
     assert index.query(prior.encode(frame(0, seed=0)).retrieval, k=1)[0].keyframe_id == 0
-    fallback = make_prior("mast3r", checkpoint=tiny_mast3r, device="cpu", retrieval_method="trainingfree-fallback")
+    fallback = make_prior(load_config(overrides=(f'prior.checkpoint="{tiny_mast3r}"', 'prior.device="cpu"',
+                                                 'retrieval.method="trainingfree-fallback"')))
     assert fallback.retrieval is None and fallback.encode(frame(0)).retrieval_rows is not None

@@ -31,7 +31,7 @@ def test_asmk_without_the_model_and_unknown_methods_are_config_errors(simulated,
     with pytest.raises(ConfigError, match="unknown retrieval method 'ivf'"):
         choose(simulated, "ivf")
     with pytest.raises(ConfigError, match="needs the mast3r prior"):
-        make_prior("simulated", retrieval_checkpoint="x.pth")
+        make_prior(load_config(overrides=('prior.name="simulated"', 'prior.retrieval_checkpoint="x.pth"')))
     monkeypatch.delenv(RETRIEVAL_CHECKPOINT_ENV, raising=False)
     with pytest.raises(ConfigError, match="pass --retrieval-checkpoint PATH or set MAST3R_RETRIEVAL_CHECKPOINT"):
         retrieval_checkpoint(None, "asmk")

@@ -131,13 +131,17 @@ class RetrievalConfig:
     """Keyframe retrieval for loop edges and relocalisation (MASt3R-SLAM's ``retrieval`` section)."""
 
     k: int = 3
+    #: Score threshold on the method's scale; None: the method's default (ASMK: 5e-3, as MASt3R-SLAM;
+    #: the fallback: the prior's ``PointmapPrior.retrieval_min_score``).
     min_thresh: Optional[float] = None
     index: RetrievalIndexConfig = field(default_factory=RetrievalIndexConfig)
-
-    @property
-    def method(self) -> str:
-        """The retrieval method, recorded in every manifest and checked by the server."""
-        return RETRIEVAL_METHOD
+    #: ``asmk`` (MASt3R's retrieval head and codebook, spec §7.1) or ``trainingfree-fallback`` (raw
+    #: descriptors, gtsam_mamd/prior/retrieval_method.py); None: asmk when a retrieval checkpoint is given.
+    #: Recorded in every manifest; the server refuses submaps of another method.
+    method: Optional[str] = None
+    #: Keep the predecessor out of the k retrieval slots (every keyframe then gets up to k loop
+    #: candidates); False: the predecessor takes a slot when retrieved, as MASt3R-SLAM (spec §7.2-§7.3).
+    exclude_predecessor: bool = False
 
 
 @dataclass
@@ -340,6 +344,9 @@ class PriorConfig:
     name: PriorName = "mast3r"
     #: MASt3R checkpoint (``.pth`` or Hugging Face folder); None: ``$MAST3R_CHECKPOINT``.
     checkpoint: Optional[str] = None
+    #: MASt3R's retrieval model (``..._retrieval_trainingfree.pth``, its codebook beside it) for the
+    #: ``asmk`` retrieval; None: ``$MAST3R_RETRIEVAL_CHECKPOINT``, else none (``trainingfree-fallback``).
+    retrieval_checkpoint: Optional[str] = None
     #: torch device; None: CUDA when available, else the CPU.
     device: Optional[str] = None
     #: MASt3R's encoder/decoder autocast precision.
@@ -490,10 +497,11 @@ def apply_overrides(cfg: Any, overrides: Iterable[str]) -> Any:
 
 
 def prior_overrides(name: Optional[str] = None, checkpoint: Optional[str] = None, device: Optional[str] = None,
-                    seed: Optional[int] = None) -> tuple[str, ...]:
+                    seed: Optional[int] = None, retrieval_checkpoint: Optional[str] = None) -> tuple[str, ...]:
     """The ``prior`` settings given (not None) as overrides, e.g. ``("prior.name=\"rgbd\"",)``
-    (the ``--prior``, ``--checkpoint``, ``--device`` and ``--seed`` flags)."""
-    given = {"name": name, "checkpoint": checkpoint, "device": device, "seed": seed}
+    (the ``--prior``, ``--checkpoint``, ``--device``, ``--seed`` and ``--retrieval-checkpoint`` flags)."""
+    given = {"name": name, "checkpoint": checkpoint, "device": device, "seed": seed,
+             "retrieval_checkpoint": retrieval_checkpoint}
     return tuple(f"prior.{key}={json.dumps(value)}" for key, value in given.items() if value is not None)
 
 

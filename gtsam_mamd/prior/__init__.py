@@ -15,6 +15,7 @@ from typing import Optional, Union, get_args
 import torch
 
 from gtsam_mamd.config import Config, PriorName
+from gtsam_mamd.errors import ConfigError
 from gtsam_mamd.prior.base import Encoding, PairPrediction, PointmapPrior, PriorCapabilities
 
 PRIORS: tuple[str, ...] = get_args(PriorName)
@@ -31,13 +32,19 @@ def make_prior(cfg: Union[Config, str], device: Optional[torch.device | str] = N
     """
     if isinstance(cfg, str):
         cfg = Config.from_dict({"prior": {"name": cfg}}, where="prior")
+    from gtsam_mamd.prior.retrieval_method import check_method, retrieval_checkpoint
+
     p = cfg.prior
     device = p.device if device is None else device
     if p.name == "mast3r":
         from gtsam_mamd.prior.mast3r.prior import Mast3rPrior
 
         return Mast3rPrior(p.checkpoint, device, precision=p.precision, retrieval_tokens=p.retrieval_tokens,
-                           batch_size=p.batch_size)
+                           batch_size=p.batch_size,
+                           retrieval_checkpoint=retrieval_checkpoint(p.retrieval_checkpoint, cfg.retrieval.method))
+    if p.retrieval_checkpoint is not None:
+        raise ConfigError(f"prior.retrieval_checkpoint: MASt3R's retrieval model needs the mast3r prior, not '{p.name}'")
+    check_method(cfg.retrieval.method)
     if p.name == "rgbd":
         from gtsam_mamd.prior.rgbd import RGBDPrior
 

@@ -1,4 +1,5 @@
-"""Per-stage time per frame of the non-network frontend: matching, refinement, tracking, fusion.
+"""Per-stage time per frame of the non-network frontend: matching, refinement, tracking, fusion,
+for the compiled CPU kernels (numba, :mod:`gtsam_mamd.kernels`) and the torch path side by side.
 
 Frames of the synthetic room (one agent) are tracked against keyframe 0 by
 :class:`~gtsam_mamd.frontend.tracking.FrameTracker` with the ``simulated`` prior, whose own cost
@@ -12,6 +13,10 @@ rather than the whole source), i.e. the traffic of eager torch, where every inte
 materialised. Times are the best frame of each stage (the machine is shared, so the median is
 noisier). Bytes over time give each stage's achieved GB/s, compared with a large
 ``Tensor.copy_`` (read + write) on this machine.
+
+Both backends track the same frames in one run, alternating frame by frame (``kernels.backend``
+``torch`` vs ``auto``), so that the load of a shared machine hits both alike; the table gives
+their ratio per stage. Without numba only the torch path runs.
 
     python bench/frontend.py [--quick] [--size 512x384] [--frames 10] [--threads N]
 """
@@ -35,6 +40,7 @@ from torch.utils._pytree import tree_flatten
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.machine import print_machine  # noqa: E402
+from gtsam_mamd import kernels  # noqa: E402
 from factors.sim3 import psi  # noqa: E402
 from gtsam_mamd.config import load_config  # noqa: E402
 from gtsam_mamd.data.frame import Frame  # noqa: E402
@@ -130,37 +136,62 @@ def lm_part(pred, cfg, idx_init):
     return p1, converged & check_distance(X11, X21, p1, cfg.dist_thresh)
 
 
-def run(frames: list[Frame], counter: ByteCounter | None = None) -> dict[str, list[float]]:
-    """Track frames 1.. against keyframe 0; per-frame seconds of each stage (lists over frames)."""
-    cfg = load_config()
-    prior = SimulatedPrior("cpu", seed=0)
-    X, C = prior.mono(frames[0])
-    kf = Keyframe(0, frames[0], frames[0].T_wc_gt.copy(), CanonicalPointmap.first(X, C))
-    timer = LabelTimer(counter)
-    tracker = FrameTracker(prior, cfg.tracking, cfg.matching, cfg.use_calib, timer)
-    T_guess = kf.T_wc
-    H, W = frames[0].shape
-    out: dict[str, list[float]] = {k: [] for k in ("wall", "prior", "match_total", "tracking", "fusion", "matching",
-                                                   "refinement")}
-    for f in frames[1:]:
-        idx_init = tracker.idx_init if tracker.idx_init is not None else torch.arange(H * W)[None]
-        before = dict(timer.seconds)
-        t0 = time.perf_counter()
-        res = tracker.track(f, kf, T_guess)
-        out["wall"].append(time.perf_counter() - t0)
-        if not res.ok:
-            raise RuntimeError(f"frame {f.index}: tracking lost ({res.reason})")
-        T_guess = res.T_wf
-        # the same matching call, split into its two parts (the prior is deterministic)
-        pred = prior.pair(f, kf.frame)
-        with timer.stage("matching-lm"):
-            p1, _ = lm_part(pred, cfg.matching, idx_init)
-        with timer.stage("matching-refine"):
-            refine_matches(pred.D_ii[None], pred.D_ji[None], p1, cfg.matching.radius, cfg.matching.dilation_max)
+class Session:
+    """One backend tracking frames 1.. against keyframe 0, a frame per :meth:`step`."""
+
+    def __init__(self, frames: list[Frame], backend: str, counter: ByteCounter | None = None):
+        self.cfg = load_config(overrides=(f"kernels.backend={backend}",))
+        self.backend = backend
+        self.prior = SimulatedPrior("cpu", seed=0)
+        X, C = self.prior.mono(frames[0])
+        self.kf = Keyframe(0, frames[0], frames[0].T_wc_gt.copy(), CanonicalPointmap.first(X, C))
+        self.timer = LabelTimer(counter)
+        self.tracker = FrameTracker(self.prior, self.cfg.tracking, self.cfg.matching, self.cfg.use_calib, self.timer)
+        self.T_guess = self.kf.T_wc
+        self.H, self.W = frames[0].shape
+        self.out: dict[str, list[float]] = {k: [] for k in ("wall", "prior", "match_total", "tracking", "fusion",
+                                                            "matching", "refinement")}
+
+    def step(self, f: Frame) -> None:
+        """Track frame f and time matching's two parts apart on the same pair."""
+        cfg, timer, tracker = self.cfg, self.timer, self.tracker
+        with kernels.backend(self.backend):
+            idx_init = tracker.idx_init if tracker.idx_init is not None else torch.arange(self.H * self.W)[None]
+            before = dict(timer.seconds)
+            t0 = time.perf_counter()
+            res = tracker.track(f, self.kf, self.T_guess)
+            self.out["wall"].append(time.perf_counter() - t0)
+            if not res.ok:
+                raise RuntimeError(f"frame {f.index} ({self.backend}): tracking lost ({res.reason})")
+            self.T_guess = res.T_wf
+            # the same matching call, split into its two parts (the prior is deterministic)
+            pred = self.prior.pair(f, self.kf.frame)
+            with timer.stage("matching-lm"):
+                p1, _ = lm_part(pred, cfg.matching, idx_init)
+            with timer.stage("matching-refine"):
+                refine_matches(pred.D_ii[None], pred.D_ji[None], p1, cfg.matching.radius, cfg.matching.dilation_max)
         for key, stage in (("prior", "prior"), ("match_total", "matching"), ("tracking", "tracking"),
                            ("fusion", "fusion"), ("matching", "matching-lm"), ("refinement", "matching-refine")):
-            out[key].append(timer.seconds[stage] - before.get(stage, 0.0))
-    return out
+            self.out[key].append(timer.seconds[stage] - before.get(stage, 0.0))
+
+
+def run(frames: list[Frame], backends: tuple[str, ...], counter: ByteCounter | None = None
+        ) -> dict[str, dict[str, list[float]]]:
+    """Per-frame seconds of each stage (lists over frames) per backend, the backends alternating."""
+    sessions = [Session(frames, b, counter) for b in backends]
+    for f in frames[1:]:
+        for s in sessions:
+            s.step(f)
+    return {s.backend: s.out for s in sessions}
+
+
+def summary(r: dict[str, list[float]]) -> dict[str, float]:
+    """Best frame per stage, the non-network total and the rest ("other"), in seconds."""
+    best = {k: float(np.min(v)) for k, v in r.items()}
+    wall = np.array(r["wall"]) - np.array(r["prior"])
+    best["total"] = float(np.min(wall))
+    best["other"] = float(np.min(wall - np.array(r["match_total"]) - np.array(r["tracking"]) - np.array(r["fusion"])))
+    return best
 
 
 def main() -> None:
@@ -175,43 +206,46 @@ def main() -> None:
     size, n = ((160, 120), 4) if args.quick else (parse_size(args.size), args.frames)
     info = print_machine()
     frames = render_frames(size, n)
-    run(frames[:2])  # warm-up: allocator, first-call costs
-    r = run(frames)
+    backends = ("torch", "auto") if kernels.NUMBA_AVAILABLE else ("torch",)
+    run(frames[:2], backends)  # warm-up: allocator, first-call costs, numba's compile or cache load
+    r = {b: summary(v) for b, v in run(frames, backends).items()}
     bw = copy_bandwidth(64 if args.quick else 256)
     counter = ByteCounter()
     with counter:
-        run(frames[:2], counter)  # one tracked frame, counted
+        run(frames[:2], ("torch",), counter)  # one tracked frame of the torch path, counted
     b = counter.bytes
     traffic = {"matching": b.get("matching-lm", 0.0), "refinement": b.get("matching-refine", 0.0),
                "tracking": b.get("tracking", 0.0), "fusion": b.get("fusion", 0.0)}
-    best = {k: float(np.min(v)) for k, v in r.items()}
-    per = {k: best[k] for k in STAGES}
-    wall = np.array(r["wall"]) - np.array(r["prior"])
-    non_network = float(np.min(wall))
-    other = float(np.min(wall - np.array(r["match_total"]) - np.array(r["tracking"]) - np.array(r["fusion"])))
+    t = r["torch"]
+    c = r.get("auto", t)
     W, H = size
     print(f"\nfrontend, {W}x{H}, {n} frames tracked against keyframe 0, simulated prior (excluded), "
           f"torch threads {torch.get_num_threads()}")
     print(f"copy bandwidth (read + write): {bw:.1f} GB/s; load average {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} cores; best frame per stage (shared machine)")
-    print(f"{'stage':14s}{'ms/frame':>10s}{'share':>8s}{'MB/frame':>10s}{'GB/s':>8s}{'of copy':>9s}")
-    for k in STAGES:
-        gbs = traffic[k] / (per[k] or float("nan")) / 1e9
-        print(f"{k:14s}{per[k] * 1e3:10.1f}{per[k] / non_network:8.1%}{traffic[k] / 1e6:10.1f}{gbs:8.2f}"
-              f"{gbs / bw:9.1%}")
-    print(f"{'other':14s}{other * 1e3:10.1f}{other / non_network:8.1%}")
-    print(f"{'total':14s}{non_network * 1e3:10.1f}   -> {1 / non_network:.1f} frames/s without the network "
-          f"(goal 10)")
-    print(f"(tracker's own matching stage {best['match_total'] * 1e3:.1f} ms/frame vs matching + refinement "
-          f"timed apart {(per['matching'] + per['refinement']) * 1e3:.1f} ms/frame)")
-    bottleneck = max(STAGES, key=lambda k: per[k])
+          f"{os.cpu_count()} cores; best frame per stage (shared machine), backends alternating frame by frame")
+    if "auto" not in r:
+        print("numba is not installed (pip install gtsam-mamd[fast]): the compiled columns repeat the torch path")
+    print(f"{'stage':14s}{'torch ms':>10s}{'compiled':>10s}{'speed-up':>10s}{'torch MB':>10s}{'torch GB/s':>12s}"
+          f"{'of copy':>9s}")
+    for k in STAGES + ("other", "total"):
+        line = f"{k:14s}{t[k] * 1e3:10.1f}{c[k] * 1e3:10.1f}{t[k] / c[k]:9.1f}x"
+        if k in traffic:
+            gbs = traffic[k] / (t[k] or float("nan")) / 1e9
+            line += f"{traffic[k] / 1e6:10.1f}{gbs:12.2f}{gbs / bw:9.1%}"
+        print(line)
+    print(f"frames/s without the network: torch {1 / t['total']:.2f}, compiled {1 / c['total']:.2f} (goal 10)")
+    print(f"(tracker's own matching stage, compiled {c['match_total'] * 1e3:.1f} ms/frame vs matching + refinement "
+          f"timed apart {(c['matching'] + c['refinement']) * 1e3:.1f} ms/frame)")
+    bottleneck = max(STAGES, key=lambda k: c[k])
     print(json.dumps({"bench": "frontend", "size": f"{W}x{H}", "frames": n, "threads": torch.get_num_threads(),
-                      "cpu": info["cpu"], **{f"{k}_ms": round(per[k] * 1e3, 2) for k in STAGES},
-                      "other_ms": round(other * 1e3, 2), "total_ms": round(non_network * 1e3, 2),
-                      "fps_without_network": round(1 / non_network, 2), "bottleneck": bottleneck,
-                      "bottleneck_gb_per_s": round(traffic[bottleneck] / per[bottleneck] / 1e9, 2),
+                      "cpu": info["cpu"], "compiled": "auto" in r,
+                      **{f"{k}_ms": round(c[k] * 1e3, 2) for k in STAGES + ("other", "total")},
+                      **{f"torch_{k}_ms": round(t[k] * 1e3, 2) for k in STAGES + ("total",)},
+                      **{f"speedup_{k}": round(t[k] / c[k], 2) for k in STAGES + ("total",)},
+                      "fps_without_network": round(1 / c["total"], 2),
+                      "torch_fps_without_network": round(1 / t["total"], 2), "bottleneck": bottleneck,
+                      "torch_gb_per_s": {k: round(traffic[k] / t[k] / 1e9, 2) for k in STAGES},
                       "copy_gb_per_s": round(bw, 2), "load_average": round(os.getloadavg()[0], 2)}))
-
 
 if __name__ == "__main__":
     main()

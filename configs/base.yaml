@@ -83,3 +83,6 @@ server:
   map_conf: 1.5
   map_stride: 1
   color_by_agent: false
+
+kernels:
+  backend: auto  # auto: compiled CPU kernels (numba, the `fast` extra) when installed; torch: always torch

@@ -16,6 +16,7 @@ import yaml
 
 from gtsam_mamd import CONFIG_DIR
 from gtsam_mamd.errors import ConfigError
+from gtsam_mamd.kernels import set_backend
 
 
 @dataclass
@@ -145,6 +146,15 @@ class ServerConfig:
 
 
 @dataclass
+class KernelsConfig:
+    """Which implementation runs the dense loops (matching, refinement, tracking IRLS)."""
+
+    #: ``auto``: the compiled CPU kernels (numba, the ``fast`` extra) on CPU tensors when numba
+    #: is installed, torch otherwise; ``torch``: always the torch reference.
+    backend: str = "auto"
+
+
+@dataclass
 class Config:
     """The resolved configuration of one run; written into every manifest."""
 
@@ -159,6 +169,7 @@ class Config:
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     reloc: RelocConfig = field(default_factory=RelocConfig)
     server: ServerConfig = field(default_factory=ServerConfig)
+    kernels: KernelsConfig = field(default_factory=KernelsConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -269,4 +280,5 @@ def load_config(path: Optional[Union[str, Path]] = None, overrides: Iterable[str
     if calib:
         cfg.use_calib = True
     apply_overrides(cfg, overrides)
+    set_backend(cfg.kernels.backend)  # validates the name; the dense loops read it per call
     return cfg

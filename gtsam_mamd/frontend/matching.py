@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from factors.sim3 import psi
+from gtsam_mamd import kernels
 from gtsam_mamd.config import MatchingConfig
 
 #: ``std::numeric_limits<half>::min()``, the smallest positive normal fp16 number: the running
@@ -152,6 +153,8 @@ def project_rays(rays: torch.Tensor, targets: torch.Tensor, p_init: torch.Tensor
         ``max_iter = 0``).
     """
     B, H, W, _ = rays.shape
+    if kernels.use_compiled(rays, targets, p_init):
+        return _project_rays_compiled(rays, targets, p_init, max_iter, lambda_init, convergence_thresh)
     img = rays.permute(0, 3, 1, 2)  # (B, 9, H, W) in channels-last memory, grid_sample's fast layout
     t = targets.to(rays.dtype).transpose(1, 2)  # (B, 3, N)
     p = p_init.to(rays.dtype)
@@ -173,6 +176,23 @@ def project_rays(rays: torch.Tensor, targets: torch.Tensor, p_init: torch.Tensor
     # After the update s holds the accepted state, so this is the original's per-iteration flag.
     converged = s[:, 5] < convergence_thresh if max_iter > 0 else torch.zeros_like(u, dtype=torch.bool)
     return torch.stack((u, v), dim=-1), converged
+
+
+def _project_rays_compiled(rays: torch.Tensor, targets: torch.Tensor, p_init: torch.Tensor, max_iter: int,
+                           lambda_init: float, convergence_thresh: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`project_rays` by :func:`gtsam_mamd.kernels.matching.project_rays_kernel` (CPU tensors)."""
+    from gtsam_mamd.kernels.matching import lm_constants, project_rays_kernel
+
+    B, H, W, _ = rays.shape
+    img = rays.contiguous().numpy()
+    t = targets.to(rays.dtype).contiguous().numpy()
+    p0 = p_init.to(rays.dtype).contiguous().numpy()
+    p = torch.empty(p_init.shape, dtype=rays.dtype)
+    converged = torch.empty(p_init.shape[:2], dtype=torch.bool)
+    with kernels.launch():
+        project_rays_kernel(img, t, p0, max_iter, lm_constants(H, W, lambda_init, convergence_thresh, img.dtype),
+                            p.numpy(), converged.numpy())
+    return p, converged
 
 
 def check_distance(X11: torch.Tensor, X21: torch.Tensor, p1: torch.Tensor,
@@ -224,6 +244,8 @@ def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radiu
     N = H * W
     device = D11.device
     dtype = _compute_dtype(D11, D21)
+    if kernels.use_compiled(D11, D21, p1):
+        return _refine_compiled(D11.to(dtype), D21.to(dtype), p1, radius, dilation_max)
     # Zero padding by the widest reach of one level: a padded candidate scores 0, below the floor,
     # which is the same as skipping candidates outside the image.
     R = radius * dilation_max
@@ -248,6 +270,25 @@ def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radiu
             centre[sl] = torch.where(better, centre[sl] + offsets[k], centre[sl])
     lin = centre - base
     return torch.stack((lin % Wp - R, torch.div(lin, Wp, rounding_mode="floor") - R), dim=-1).reshape(B, N, 2)
+
+
+def _finite(D: torch.Tensor) -> torch.Tensor:
+    """``D`` contiguous with NaN as 0 (and infinities as the dtype's extremes), copied only if needed."""
+    D = D.contiguous()
+    return D if bool(torch.isfinite(D).all()) else torch.nan_to_num(D, nan=0.0)
+
+
+def _refine_compiled(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radius: int,
+                     dilation_max: int) -> torch.Tensor:
+    """:func:`refine_matches` by :func:`gtsam_mamd.kernels.matching.refine_kernel` (CPU tensors of one dtype)."""
+    from gtsam_mamd.kernels.matching import refine_kernel
+
+    out = torch.empty(p1.shape, dtype=torch.int64)
+    table, query = _finite(D11).numpy(), _finite(D21).numpy()
+    with kernels.launch():
+        refine_kernel(table, query, p1.to(torch.int64).contiguous().numpy(), radius, dilation_max,
+                      D11.new_tensor(SCORE_FLOOR).numpy()[()], out.numpy())
+    return out
 
 
 def _check_inputs(X11: torch.Tensor, X21: torch.Tensor, D11: Optional[torch.Tensor],

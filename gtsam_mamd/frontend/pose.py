@@ -10,6 +10,7 @@ that keeps the initial scale.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -18,6 +19,8 @@ import torch
 
 from factors import sim3
 from factors.kernels import normal_equations, pixel_logdepth_residual, ray_dist_residual
+from factors.robust import check_loss
+from gtsam_mamd import kernels
 
 #: ``residual(T) -> (e (N, C), J (N, C, 7), sqrt_info (N, C))`` at the pose ``T`` (4, 4).
 ResidualFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
@@ -56,10 +59,12 @@ def solve_pose(residual: ResidualFn, T_init: np.ndarray, huber: float, max_iters
     cost = float("nan")
     n = 6 if fix_scale else 7
     for it in range(1, max_iters + 1):
-        e, J, s = residual(torch.as_tensor(T, dtype=dtype, device=device))
-        G, c = normal_equations(e, J, s, huber, loss)
-        G = G.double().cpu().numpy()
-        cost = float(c)
+        if isinstance(residual, DenseResidual):
+            G, cost = residual.gram(T, huber, loss, dtype, device)
+        else:
+            e, J, s = residual(torch.as_tensor(T, dtype=dtype, device=device))
+            G, c = normal_equations(e, J, s, huber, loss)
+            G, cost = G.double().cpu().numpy(), float(c)
         try:
             L = np.linalg.cholesky(G[:n, :n])
         except np.linalg.LinAlgError:
@@ -76,32 +81,103 @@ def solve_pose(residual: ResidualFn, T_init: np.ndarray, huber: float, max_iters
     return PoseSolveResult(T, cost, max_iters, False, True)
 
 
-def ray_residual_fn(X_k: torch.Tensor, X_f: torch.Tensor, sqrt_q: torch.Tensor, sigma_ray: float,
-                    sigma_dist: float) -> ResidualFn:
-    """Ray + distance residuals of frame points ``X_f`` (N, 3) against keyframe points ``X_k`` (N, 3).
+class DenseResidual(ABC):
+    """A :data:`ResidualFn` over N matches that also gives its IRLS Gram matrix directly.
 
-    ``sqrt_q`` (N,) is ``sqrt(q)`` with 0 for excluded matches.
+    Calling it returns the torch ``(e, J, sqrt_info)`` (the reference, any device);
+    :meth:`gram` returns ``normal_equations`` of those as an (8, 8) float64 array and the cost,
+    from the fused kernels of :mod:`gtsam_mamd.kernels.tracking` on CPU tensors when they are
+    available (see :func:`gtsam_mamd.kernels.use_compiled`), else from the torch path.
     """
-    inv = torch.tensor([1 / sigma_ray] * 3 + [1 / sigma_dist], dtype=X_k.dtype, device=X_k.device)
-    s = sqrt_q[:, None] * inv
 
-    def residual(T: torch.Tensor):
-        e, J = ray_dist_residual(X_k, X_f, T)
-        return e, J, s
+    @abstractmethod
+    def __call__(self, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Torch residuals at the pose T (4, 4): e (N, C), J (N, C, 7), sqrt_info (N, C)."""
 
-    return residual
+    @abstractmethod
+    def _compiled_gram(self, T: np.ndarray, k: float, code: int) -> tuple[np.ndarray, float]:
+        """The compiled kernel's Gram and cost at T (float64 (4, 4)), loss ``code``."""
+
+    @abstractmethod
+    def _tensors(self) -> tuple[torch.Tensor, ...]:
+        """The input tensors (their device picks the path)."""
+
+    def gram(self, T: np.ndarray, k: float, loss: str = "huber", dtype: torch.dtype = torch.float32,
+             device: Optional[torch.device] = None) -> tuple[np.ndarray, float]:
+        """(8, 8) float64 Gram of ``[s J | s e]`` and the robust cost at the pose T (4, 4)."""
+        if kernels.use_compiled(*self._tensors()):
+            from gtsam_mamd.kernels.tracking import LOSS_CODES
+
+            check_loss(loss, k)
+            with kernels.launch():
+                G, cost = self._compiled_gram(np.ascontiguousarray(T, dtype=np.float64), float(k), LOSS_CODES[loss])
+            return G, float(cost)
+        e, J, s = self(torch.as_tensor(T, dtype=dtype, device=device))
+        G, c = normal_equations(e, J, s, k, loss)
+        return G.double().cpu().numpy(), float(c)
 
 
-def pixel_residual_fn(X_f: torch.Tensor, uv_k: torch.Tensor, logz_k: torch.Tensor, sqrt_q: torch.Tensor,
-                      K: torch.Tensor, size: tuple[int, int], sigma_pixel: float, sigma_depth: float,
-                      border: float, depth_eps: float) -> ResidualFn:
+def _f64(*tensors: torch.Tensor) -> tuple[np.ndarray, ...]:
+    """Contiguous float64 numpy copies (one kernel signature whatever the dtype)."""
+    return tuple(t.detach().to(torch.float64).contiguous().numpy() for t in tensors)
+
+
+class RayResidual(DenseResidual):
+    """Ray + distance residuals of frame points ``X_f`` (N, 3) against keyframe points ``X_k`` (N, 3);
+    ``sqrt_q`` (N,) is ``sqrt(q)`` with 0 for excluded matches."""
+
+    def __init__(self, X_k: torch.Tensor, X_f: torch.Tensor, sqrt_q: torch.Tensor, sigma_ray: float,
+                 sigma_dist: float):
+        inv = torch.tensor([1 / sigma_ray] * 3 + [1 / sigma_dist], dtype=X_k.dtype, device=X_k.device)
+        self.X_k, self.X_f, self.s = X_k, X_f, sqrt_q[:, None] * inv
+        self._arrays: Optional[tuple[np.ndarray, ...]] = None
+
+    def __call__(self, T: torch.Tensor):
+        e, J = ray_dist_residual(self.X_k, self.X_f, T)
+        return e, J, self.s
+
+    def _tensors(self):
+        return self.X_k, self.X_f, self.s
+
+    def _compiled_gram(self, T, k, code):
+        from gtsam_mamd.kernels.tracking import ray_dist_gram
+
+        if self._arrays is None:
+            self._arrays = _f64(self.X_k, self.X_f, self.s)
+        return ray_dist_gram(*self._arrays, T, k, code)
+
+
+class PixelResidual(DenseResidual):
     """Pixel + log-depth residuals of frame points ``X_f`` (N, 3) against keyframe pixels ``uv_k``
     (N, 2) and log depths ``logz_k`` (N,), in the keyframe's image of intrinsics K and size (W, H)."""
-    inv = torch.tensor([1 / sigma_pixel] * 2 + [1 / sigma_depth], dtype=X_f.dtype, device=X_f.device)
-    s = sqrt_q[:, None] * inv
 
-    def residual(T: torch.Tensor):
-        e, J, valid = pixel_logdepth_residual(X_f, uv_k, logz_k, T, K, size, border, depth_eps)
-        return e, J, s * valid[:, None]
+    def __init__(self, X_f: torch.Tensor, uv_k: torch.Tensor, logz_k: torch.Tensor, sqrt_q: torch.Tensor,
+                 K: torch.Tensor, size: tuple[int, int], sigma_pixel: float, sigma_depth: float, border: float,
+                 depth_eps: float):
+        inv = torch.tensor([1 / sigma_pixel] * 2 + [1 / sigma_depth], dtype=X_f.dtype, device=X_f.device)
+        self.X_f, self.uv_k, self.logz_k, self.s = X_f, uv_k, logz_k, sqrt_q[:, None] * inv
+        self.K, self.size, self.border, self.depth_eps = K, size, border, depth_eps
+        self._arrays: Optional[tuple[np.ndarray, ...]] = None
 
-    return residual
+    def __call__(self, T: torch.Tensor):
+        e, J, valid = pixel_logdepth_residual(self.X_f, self.uv_k, self.logz_k, T, self.K, self.size, self.border,
+                                              self.depth_eps)
+        return e, J, self.s * valid[:, None]
+
+    def _tensors(self):
+        return self.X_f, self.uv_k, self.logz_k, self.s
+
+    def _compiled_gram(self, T, k, code):
+        from gtsam_mamd.kernels.tracking import pixel_logdepth_gram
+
+        K = np.asarray(torch.as_tensor(self.K).detach().cpu(), dtype=np.float64)
+        W, H = self.size if self.size is not None else (0, 0)
+        if self._arrays is None:
+            self._arrays = _f64(self.X_f, self.uv_k, self.logz_k, self.s)
+        return pixel_logdepth_gram(*self._arrays, T, K, W, H, self.size is not None, float(self.border),
+                                   float(self.depth_eps), k, code)
+
+
+#: The names the tracker and tests have used for these residuals.
+ray_residual_fn = RayResidual
+pixel_residual_fn = PixelResidual

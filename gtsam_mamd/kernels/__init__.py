@@ -1,0 +1,80 @@
+"""Compiled CPU kernels of the dense loops, and the switch that picks them.
+
+The torch code in :mod:`gtsam_mamd.frontend.matching`, :mod:`factors.kernels` and
+:mod:`gtsam_mamd.frontend.pose` is the reference and the GPU path. When numba is installed (the
+``fast`` extra), CPU tensors go through the kernels of :mod:`gtsam_mamd.kernels.matching` and
+:mod:`gtsam_mamd.kernels.tracking` instead: the same maths, one loop per pixel, without the
+intermediates eager torch materialises. ``kernels.backend: torch`` in the config (or
+:func:`set_backend`) forces the torch path everywhere; ``auto`` (the default) uses the compiled
+path for CPU tensors whenever numba imports.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import threading
+from contextlib import contextmanager
+from typing import Iterator, Optional
+
+import torch
+
+from gtsam_mamd.errors import ConfigError
+
+#: Accepted values of ``kernels.backend``.
+BACKENDS = ("auto", "torch")
+
+#: numba is importable (the ``fast`` extra is installed).
+NUMBA_AVAILABLE = importlib.util.find_spec("numba") is not None
+
+_backend = "auto"
+_launch_lock = threading.Lock()
+
+
+def set_backend(name: str) -> None:
+    """Select the kernels for this process: ``auto`` (compiled on CPU when numba is installed) or
+    ``torch`` (always the torch reference)."""
+    global _backend
+    if name not in BACKENDS:
+        raise ConfigError(f"kernels.backend: unknown backend {name!r} (choose one of {', '.join(BACKENDS)})")
+    _backend = name
+
+
+def get_backend() -> str:
+    """The backend :func:`set_backend` selected last (``auto`` by default)."""
+    return _backend
+
+
+@contextmanager
+def backend(name: str) -> Iterator[None]:
+    """Run a block with ``name`` selected, then restore the previous backend."""
+    previous = _backend
+    set_backend(name)
+    try:
+        yield
+    finally:
+        set_backend(previous)
+
+
+def use_compiled(*tensors: Optional[torch.Tensor]) -> bool:
+    """True when the compiled kernels should process these tensors: backend ``auto``, numba
+    installed, and every given tensor on the CPU."""
+    return (_backend == "auto" and NUMBA_AVAILABLE
+            and all(t is None or t.device.type == "cpu" for t in tensors))
+
+
+@contextmanager
+def launch() -> Iterator[int]:
+    """Hold the launch lock and set numba's worker count to torch's intra-op threads (capped by
+    numba's pool) for a block that runs compiled kernels; yields that count.
+
+    numba runs on its ``workqueue`` layer: its own pthreads, which leave torch's OpenMP runtime
+    (and so ``torch.get_num_threads()``) alone, but which must not be entered by two Python
+    threads at once, hence the lock.
+    """
+    import numba
+
+    numba.config.THREADING_LAYER = "workqueue"
+    with _launch_lock:
+        n = max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(n)
+        yield n

@@ -11,7 +11,12 @@ cost is also given per edge and LM iteration, and the growth of each stage is fi
 of its natural size (pairs for the edges, edges x iterations for the graph). State: the keyframe
 buffer's tensors and the pair cache's matches, in MB.
 
-    python bench/fuse.py [--quick] [--sizes 50 100 200]
+Edge building is then repeated on the same submaps with ``server.edge_workers`` processes (default:
+one per core, each with cores / workers torch threads) and a fresh pair cache, and reported against
+the serial run as a ratio; the two must decode the same pairs and accept the same edges. Both run
+in this one process, one after the other, on a shared machine: compare them, not other runs.
+
+    python bench/fuse.py [--quick] [--sizes 50 100 200] [--edge-workers N]
 
 The default sizes are 3 agents x 50, 100 and 200 keyframes (about half an hour on two CPU cores,
 dominated by matching); ``--quick`` uses 3 x 6, 12 and 24.
@@ -20,7 +25,9 @@ dominated by matching); ``--quick`` uses 3 x 6, 12 and 24.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
+import os
 import sys
 import tempfile
 import time
@@ -86,7 +93,15 @@ def state_mb(result, cache: PairCache) -> dict[str, float]:
     return {"keyframes_mb": kf / MB, "cache_mb": cache.nbytes / MB}
 
 
-def run_size(K: int, root: Path, prior, cfg) -> dict:
+def fuse_timed(urls, out: Path, prior, cfg) -> tuple[dict, PairCache, float, object]:
+    """One fusion with a fresh pair cache: its report, the cache, wall seconds and the result."""
+    cache = PairCache()
+    t0 = time.perf_counter()
+    result = fuse(urls, out, prior, cfg, cache=cache)
+    return result.report, cache, time.perf_counter() - t0, result
+
+
+def run_size(K: int, root: Path, prior, cfg, edge_workers: int) -> dict:
     scene = generate_scene(root / f"scene{K}", scene=f"bench{K}", agents=AGENTS, frames=2 * K, size=(128, 96), seed=0)
     rng = np.random.default_rng(K)
     urls = []
@@ -94,18 +109,20 @@ def run_size(K: int, root: Path, prior, cfg) -> dict:
         url = str(root / f"submaps{K}" / f"agent{a + 1}")
         write_submap(url, make_submap(scene / f"bench{K}_part{a + 1}", f"agent{a + 1}", a, prior, cfg, rng))
         urls.append(url)
-    cache = PairCache()
-    t0 = time.perf_counter()
-    result = fuse(urls, root / f"fused{K}", prior, cfg, cache=cache)
-    wall = time.perf_counter() - t0
-    rep = result.report
+    rep, cache, wall, result = fuse_timed(urls, root / f"fused{K}", prior, cfg)
+    par_cfg = copy.deepcopy(cfg)
+    par_cfg.server.edge_workers = edge_workers
+    par, par_cache, _, _ = fuse_timed(urls, root / f"fused{K}_parallel", prior, par_cfg)
+    if par["counts"] != rep["counts"] or par_cache.decoded != cache.decoded:
+        raise RuntimeError(f"K={K}: parallel edges differ from serial ({par['counts']} vs {rep['counts']})")
     t = rep["timings"]
     edges = rep["counts"]["graph_edges"]
     iters = sum(r["iterations"] for r in rep["residuals"]["per_round"])
     solves = len(rep["residuals"]["per_round"])
     return {"keyframes": rep["counts"]["keyframes"], "candidates": rep["counts"]["candidates"],
             "decoded": rep["cache"]["decoded"], "graph_edges": edges, "lm_iterations": iters, "solves": solves,
-            "retrieval_s": t["retrieval"], "edges_s": t["edges"], "align_s": t["align"], "graph_s": t["graph"],
+            "retrieval_s": t["retrieval"], "edges_s": t["edges"], "edges_parallel_s": par["timings"]["edges"],
+            "edges_speedup": t["edges"] / par["timings"]["edges"], "align_s": t["align"], "graph_s": t["graph"],
             "output_s": t["output"], "wall_s": wall,
             "edges_ms_per_pair": 1e3 * t["edges"] / max(rep["cache"]["decoded"], 1),
             "graph_ms_per_edge_iter": 1e3 * t["graph"] / max(edges * max(iters, 1), 1),
@@ -121,6 +138,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 agents x 6, 12, 24 keyframes")
     ap.add_argument("--sizes", nargs="+", type=int, default=None, help="keyframes per agent (default 50 100 200)")
+    ap.add_argument("--edge-workers", type=int, default=os.cpu_count() or 1,
+                    help="processes of the parallel edge run (default: one per core)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     sizes = args.sizes or ([6, 12, 24] if args.quick else [50, 100, 200])
@@ -131,11 +150,12 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for K in sizes:
-            rows.append(run_size(K, Path(tmp), prior, cfg))
+            rows.append(run_size(K, Path(tmp), prior, cfg, args.edge_workers))
             r = rows[-1]
             print(f"K={AGENTS}x{K}: {r['keyframes']} kfs, {r['decoded']} pairs decoded, {r['graph_edges']} graph edges, "
                   f"{r['lm_iterations']} LM its in {r['solves']} solve(s) | edges {r['edges_s']:.1f} s "
-                  f"({r['edges_ms_per_pair']:.0f} ms/pair), graph {r['graph_s']:.1f} s "
+                  f"({r['edges_ms_per_pair']:.0f} ms/pair; {args.edge_workers} workers {r['edges_parallel_s']:.1f} s, "
+                  f"{r['edges_speedup']:.2f}x), graph {r['graph_s']:.1f} s "
                   f"({r['graph_ms_per_edge_iter']:.2f} ms/edge/it), retrieval {r['retrieval_s']:.2f} s, "
                   f"align {r['align_s']:.2f} s, total {r['wall_s']:.1f} s | state {r['keyframes_mb']:.1f} MB "
                   f"keyframes + {r['cache_mb']:.1f} MB matches", flush=True)
@@ -149,7 +169,9 @@ def main() -> None:
                                                  [r["keyframes_mb"] + r["cache_mb"] for r in rows])}
         print("growth exponents (1 = linear): " + ", ".join(f"{k} {v:.2f}" for k, v in growth.items()))
     print(json.dumps({"bench": "fuse", "sizes": sizes, "keyframes": [r["keyframes"] for r in rows],
-                      "edges_s": [round(r["edges_s"], 2) for r in rows], "graph_s": [round(r["graph_s"], 2) for r in rows],
+                      "edges_s": [round(r["edges_s"], 2) for r in rows], "edge_workers": args.edge_workers,
+                      "edges_parallel_s": [round(r["edges_parallel_s"], 2) for r in rows],
+                      "edges_speedup": [round(r["edges_speedup"], 2) for r in rows], "graph_s": [round(r["graph_s"], 2) for r in rows],
                       "graph_edges": [r["graph_edges"] for r in rows],
                       "graph_ms_per_edge_iter": [round(r["graph_ms_per_edge_iter"], 3) for r in rows],
                       **{k: round(v, 3) for k, v in growth.items()}}))

@@ -72,6 +72,8 @@ server:
   min_match_frac: 0.1
   use_agent_edges: true
   batch: 8
+  edge_workers: 1  # processes decoding + matching candidates (1: serial, 0: one per core)
+  edge_ray: null  # Ray address for the edge tasks instead (auto, local)
   align_points: 300
   align_inlier_rel: 0.05
   align_iterations: 300

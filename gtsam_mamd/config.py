@@ -121,6 +121,11 @@ class ServerConfig:
     use_agent_edges: bool = True
     #: Pairs decoded and matched per prior call.
     batch: int = 8
+    #: Processes that decode and match the candidates in parallel (1: serially, 0: one per core);
+    #: each gets cores / edge_workers torch threads.
+    edge_workers: int = 1
+    #: Ray cluster address for the edge tasks instead of local processes (``auto``, ``local``), or null.
+    edge_ray: Optional[str] = None
     #: Matched points sampled per inter-agent edge for the Sim(3) alignment.
     align_points: int = 300
     #: RANSAC inlier distance, as a fraction of the median depth of the matched points.

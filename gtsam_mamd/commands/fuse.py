@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--poll", type=float, default=2.0, metavar="S", help="--watch: seconds between polls (default: 2)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="--watch: stop after S seconds even if an agent never completes (default: wait)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="decode and match the candidate edges as Ray tasks on this cluster (auto, ray://host:10001, "
+                        "or 'local'); without it server.edge_workers local processes do")
     p.set_defaults(func=cmd_fuse)
 
 
@@ -54,6 +57,8 @@ def cmd_fuse(args: argparse.Namespace) -> int:
     from gtsam_mamd.server.fuse import fuse
 
     cfg = run_config(args)
+    if args.ray is not None:
+        cfg.server.edge_ray = args.ray
     name = args.prior or (_wait_for_prior(args) if args.watch else _recorded_prior(args.agents))
     prior = make_prior(name, checkpoint=args.checkpoint, device=args.device, seed=args.seed)
     if prior.capabilities.simulated:

@@ -57,13 +57,16 @@ def agent_jobs(seqs: Sequence[str], out: str, options: RunOptions, fmt: Optional
 
 
 def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOptions, shared_origin: bool = False,
-                      evaluate: bool = True) -> dict:
-    """The server step and the evaluation on the submaps the agents published (any that exist)."""
+                      evaluate: bool = True, edge_ray: Optional[str] = None) -> dict:
+    """The server step and the evaluation on the submaps the agents published (any that exist);
+    ``edge_ray``: a Ray address for the edge tasks (``server.edge_ray``)."""
     from gtsam_mamd.config import load_config
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
 
     cfg = load_config(options.config, options.overrides, calib=options.calib)
+    if edge_ray is not None:
+        cfg.server.edge_ray = edge_ray
     prior = make_prior(options.prior, checkpoint=options.checkpoint, device=options.device, seed=options.seed)
     fused = Store(out).child("fused").url
     published = [o.out for o in outcomes if Store(o.out).exists(MANIFEST)]
@@ -126,4 +129,5 @@ class _FuseStep:
     evaluate: bool
 
     def __call__(self, outcomes: list[AgentOutcome]) -> dict:
-        return fuse_and_evaluate(outcomes, self.out, self.options, self.shared_origin, self.evaluate)
+        # on a Ray worker: the edges become tasks of the same cluster
+        return fuse_and_evaluate(outcomes, self.out, self.options, self.shared_origin, self.evaluate, edge_ray="auto")

@@ -27,9 +27,10 @@ from typing import Iterable, Optional, Sequence
 from factors import sim3
 from gtsam_mamd.config import Config, ServerConfig
 from gtsam_mamd.errors import ConfigError
-from gtsam_mamd.graph.edges import Edge, match_pairs
+from gtsam_mamd.graph.edges import Edge
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey
+from gtsam_mamd.server.parallel import edge_workers, match_pairs_parallel
 from retrieval import KeyframeIndex
 
 #: Candidate sources, in order of precedence.
@@ -190,7 +191,8 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
     """Decode and match every candidate (cached pairs are not decoded again) and apply the rule.
 
     Args:
-        cfg: ``server.min_match_frac`` and ``server.batch``, ``local_opt.Q_conf``, ``matching``.
+        cfg: ``server.min_match_frac``, ``server.batch``, ``server.edge_workers`` / ``edge_ray`` (see
+            :mod:`gtsam_mamd.server.parallel`), ``local_opt.Q_conf``, ``matching``.
         cache: pairs decoded before; new pairs are added to it.
 
     Returns:
@@ -210,8 +212,10 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
     if prior.capabilities.needs_pose_guess:
         guesses = [sim3.relative(buf.keyframes[c.i].T_wc, buf.keyframes[c.j].T_wc) if c.kind == "sequential"
                    else None for c in todo]
-    new = match_pairs(prior, [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in todo], cfg.local_opt.Q_conf,
-                      cfg.matching, guesses=guesses, kinds=[c.kind for c in todo], batch=max(1, cfg.server.batch))
+    pairs = [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in todo]
+    new = match_pairs_parallel(prior, pairs, cfg.local_opt.Q_conf, cfg.matching, guesses, [c.kind for c in todo],
+                               max(1, cfg.server.batch), edge_workers(cfg.server, len(pairs), prior),
+                               cfg.server.edge_ray)
     for c, e in zip(todo, new):
         cache.put(buf.key_of[c.i], buf.key_of[c.j], e)
         cache.decoded += 1

@@ -5,7 +5,8 @@ They compute what :func:`gtsam_mamd.frontend.matching.project_rays` and
 dtype (float32 or float64) and with the torch path's order of operations (the bilinear sample
 repeats ``grid_sample``'s normalise / unnormalise round trip), so that both give the same
 pixels. Loops run in parallel over pixels; each pixel's result depends on nothing else, so the
-output does not depend on the thread count.
+output does not depend on the thread count. No fast-math: sums run in source order without fused
+multiply-adds, so the output does not depend on the CPU's vector width either.
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def project_rays_kernel(img, targets, p_init, max_iter, c, p_out, converged):
         converged[b, n] = max_iter > 0 and s[5] < c[_THRESH]
 
 
-@njit(cache=True, parallel=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, parallel=True)
 def refine_kernel(D11, D21, p1, radius, dilation_max, floor, out):
     """Coarse-to-fine descriptor search of ``refine_matches``, candidates read in place.
 

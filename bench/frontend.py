@@ -49,6 +49,7 @@ from gtsam_mamd.frontend.fusion import CanonicalPointmap  # noqa: E402
 from gtsam_mamd.frontend.keyframes import Keyframe  # noqa: E402
 from gtsam_mamd.frontend.matching import (check_distance, index_to_pixel, project_rays, ray_image,  # noqa: E402
                                           refine_matches)
+from gtsam_mamd.frontend.residual import ResidualModel  # noqa: E402
 from gtsam_mamd.frontend.tracking import FrameTracker  # noqa: E402
 from gtsam_mamd.prior.simulated import SimulatedPrior  # noqa: E402
 from gtsam_mamd.timing import StageTimer  # noqa: E402
@@ -146,7 +147,8 @@ class Session:
         X, C = self.prior.mono(frames[0])
         self.kf = Keyframe(0, frames[0], frames[0].T_wc_gt.copy(), CanonicalPointmap.first(X, C))
         self.timer = LabelTimer(counter)
-        self.tracker = FrameTracker(self.prior, self.cfg.tracking, self.cfg.matching, self.cfg.use_calib, self.timer)
+        self.tracker = FrameTracker(self.prior, self.cfg.tracking, self.cfg.matching,
+                                    ResidualModel(self.cfg.use_calib), self.timer)
         self.T_guess = self.kf.T_wc
         self.H, self.W = frames[0].shape
         self.out: dict[str, list[float]] = {k: [] for k in ("wall", "prior", "match_total", "tracking", "fusion",

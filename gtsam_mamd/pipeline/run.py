@@ -60,14 +60,13 @@ def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOp
                       evaluate: bool = True, edge_ray: Optional[str] = None) -> dict:
     """The server step and the evaluation on the submaps the agents published (any that exist);
     ``edge_ray``: a Ray address for the edge tasks (``server.edge_ray``)."""
-    from gtsam_mamd.config import load_config
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
 
-    cfg = load_config(options.config, options.overrides, calib=options.calib)
+    cfg = options.load_config()
     if edge_ray is not None:
         cfg.server.edge_ray = edge_ray
-    prior = make_prior(options.prior, checkpoint=options.checkpoint, device=options.device, seed=options.seed)
+    prior = make_prior(cfg)
     fused = Store(out).child("fused").url
     published = [o.out for o in outcomes if Store(o.out).exists(MANIFEST)]
     if not published:

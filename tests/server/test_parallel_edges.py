@@ -10,6 +10,7 @@ from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.data.synth import SynthParams, build_scene
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.graph.edges import match_pairs
 from gtsam_mamd.prior import make_prior
 from gtsam_mamd.server.buffer import load_buffer
@@ -60,8 +61,10 @@ def test_worker_count():
 def test_verify_in_parallel_equals_serial_and_keeps_the_cache(synth_submaps):
     prior = make_prior("simulated", device="cpu")
     cfg = load_config(overrides=SYNTH_OVERRIDES)
-    buf = load_buffer([synth_submaps[a] for a in ("synth_agent1", "synth_agent2")], prior)
-    candidates = propose(buf, cfg.server, prior.retrieval_min_score, build_index(buf))
+    buf = load_buffer([synth_submaps[a] for a in ("synth_agent1", "synth_agent2")], prior,
+                      ResidualModel.resolve(cfg, prior), cfg.retrieval.method)
+    candidates = propose(buf, cfg.server, prior.retrieval_threshold(cfg.server.min_score),
+                         build_index(buf, cfg.retrieval.index))
     serial = verify(buf, candidates, prior, cfg, PairCache())
     cfg.server.edge_workers = 2
     cache = PairCache()

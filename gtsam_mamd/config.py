@@ -19,6 +19,7 @@ import yaml
 
 from gtsam_mamd import CONFIG_DIR
 from gtsam_mamd.errors import ConfigError
+from gtsam_mamd.kernels import set_backend
 
 #: The pointmap priors of :mod:`gtsam_mamd.prior` (``prior.name``).
 PriorName = Literal["mast3r", "rgbd", "simulated"]
@@ -171,6 +172,11 @@ class ServerConfig:
     use_agent_edges: bool = True
     #: Pairs decoded and matched per prior call.
     batch: int = 8
+    #: Processes that decode and match the candidates in parallel (1: serially, 0: one per core);
+    #: each gets cores / edge_workers torch threads.
+    edge_workers: int = 1
+    #: Ray cluster address for the edge tasks instead of local processes (``auto``, ``local``), or null.
+    edge_ray: Optional[str] = None
     #: Matched points sampled per inter-agent edge for the Sim(3) alignment.
     align_points: int = 300
     #: RANSAC inlier distance, as a fraction of the median depth of the matched points.
@@ -362,6 +368,15 @@ class PriorConfig:
 
 
 @dataclass
+class KernelsConfig:
+    """Which implementation runs the dense loops (matching, refinement, tracking IRLS)."""
+
+    #: ``auto``: the compiled CPU kernels (numba, the ``fast`` extra) on CPU tensors when numba
+    #: is installed, torch otherwise; ``torch``: always the torch reference.
+    backend: str = "auto"
+
+
+@dataclass
 class Config:
     """The resolved configuration of one run; written into every manifest."""
 
@@ -377,6 +392,7 @@ class Config:
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     reloc: RelocConfig = field(default_factory=RelocConfig)
     server: ServerConfig = field(default_factory=ServerConfig)
+    kernels: KernelsConfig = field(default_factory=KernelsConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -521,4 +537,6 @@ def load_config(path: Optional[Union[str, Path]] = None, overrides: Iterable[str
         cfg = _apply(cfg, data, str(file))
     if calib:
         cfg.use_calib = True
-    return apply_overrides(cfg, overrides)
+    cfg = apply_overrides(cfg, overrides)
+    set_backend(cfg.kernels.backend)  # validates the name; the dense loops read it per call
+    return cfg

@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--poll", type=float, default=2.0, metavar="S", help="--watch: seconds between polls (default: 2)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="--watch: stop after S seconds even if an agent never completes (default: wait)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="decode and match the candidate edges as Ray tasks on this cluster (auto, ray://host:10001, "
+                        "or 'local'); without it server.edge_workers local processes do")
     p.set_defaults(func=cmd_fuse)
 
 
@@ -58,6 +61,8 @@ def cmd_fuse(args: argparse.Namespace) -> int:
         name = _wait_for_prior(args) if args.watch else _recorded_prior(args.agents)
         cfg = apply_overrides(cfg, prior_overrides(name))
     prior = make_prior(cfg)
+    if args.ray is not None:
+        cfg.server.edge_ray = args.ray
     if prior.capabilities.simulated:
         print("fuse: prior 'simulated' fabricates network outputs from ground truth (a test tool)", file=sys.stderr)
     if args.watch:

@@ -23,6 +23,7 @@ from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.submap.format import STATUS_CODES, SubmapData
 from gtsam_mamd.submap.writer import write_submap
 from gtsam_mamd.timing import StageTimer
+from gtsam_mamd.viz.hooks import Viz
 
 #: Stages that run the network (excluded from "FPS without the network").
 NETWORK_STAGES = ("prior",)
@@ -107,7 +108,8 @@ def build_manifest(slam: AgentSLAM, spec: SequenceSpec, sequence_len: int, prior
 
 def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, cfg: Config,
               agent_id: Optional[int] = None, progress: bool = True, publish_every: int = 0,
-              on_frame: Optional[Callable[[int], None]] = None, init_from_gt: bool = False) -> AgentRun:
+              on_frame: Optional[Callable[[int], None]] = None, init_from_gt: bool = False,
+              viz: Optional[Viz] = None) -> AgentRun:
     """Run SLAM over a sequence and publish the submap at ``out`` (path or fsspec URL).
 
     Args:
@@ -120,6 +122,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         on_frame: called with each processed frame's index (tests use it to interrupt a run).
         init_from_gt: start from the ground-truth pose of the first frame instead of the identity
             (the shared-origin convention of the MAGiC-SLAM and CP-SLAM benchmarks).
+        viz: logs each frame for viewing (:mod:`gtsam_mamd.viz`, stage ``viz``); default: nothing.
     """
     seq = open_sequence(spec, cfg.dataset)
     timer = StageTimer()
@@ -146,7 +149,10 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         with timer.stage("data"):
             net, _ = next(frames)
         camera_net = net.camera
-        slam.process(net)
+        record = slam.process(net)
+        if viz is not None and viz.enabled:
+            with timer.stage("viz"):
+                viz.agent_frame(spec.name, slam, net, record)
         if bar is not None:
             bar.set_postfix(kf=len(slam.keyframes), lost=slam.stats.lost)
             bar.update(1)
@@ -157,6 +163,9 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
             on_frame(net.index)
     if bar is not None:
         bar.close()
+    if viz is not None and viz.enabled:
+        with timer.stage("viz"):
+            viz.agent_done(spec.name, slam, seq)
     manifest = publish(complete=True)
     return AgentRun(slam, manifest, str(out))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from gtsam_mamd.commands.options import add_run_options, run_config
+from gtsam_mamd.commands.options import add_run_options, add_viz_options, run_config, viz_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,6 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init-from-gt", action="store_true",
                    help="start from the ground-truth pose of the first frame (shared-origin benchmarks)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_viz_options(p)
     p.set_defaults(func=cmd_agent)
 
 
@@ -30,17 +31,20 @@ def cmd_agent(args: argparse.Namespace) -> int:
     from gtsam_mamd.agent.run import run_agent
     from gtsam_mamd.data.registry import resolve_sequence
     from gtsam_mamd.prior import make_prior
+    from gtsam_mamd.viz.hooks import open_viz
 
     cfg = run_config(args)
     spec = resolve_sequence(args.seq, data_root=args.data_root, fmt=args.format)
     prior = make_prior(args.prior, checkpoint=args.checkpoint, device=args.device, seed=args.seed)
     if prior.capabilities.simulated:
         print("agent: prior 'simulated' fabricates network outputs from ground truth (a test tool)", file=sys.stderr)
-    run = run_agent(spec, args.out, prior, cfg, progress=not args.quiet, publish_every=args.publish_every,
-                    init_from_gt=args.init_from_gt)
+    viz_opts = viz_options(args, args.out, [spec.name])
+    with open_viz(viz_opts, args.data_root) as viz:
+        run = run_agent(spec, args.out, prior, cfg, progress=not args.quiet, publish_every=args.publish_every,
+                        init_from_gt=args.init_from_gt, viz=viz)
     m = run.manifest
     c = m["counts"]
     print(f"agent {spec.name}: {c['frames']} frames ({c['lost']} lost), {c['keyframes']} keyframes, "
           f"{c['loop_edges']} loop edges, {m['fps']} frames/s ({m['fps_excluding_network']} without the network) "
-          f"-> {args.out}")
+          f"-> {args.out}" + (f" (recording {viz_opts.out})" if viz_opts.out else ""))
     return 0

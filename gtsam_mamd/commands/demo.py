@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from gtsam_mamd.commands.options import add_viz_options, viz_options
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -22,6 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                                       "else ./data)")
     p.add_argument("--workers", type=int, default=None, metavar="N", help="agents at once (default: one per core)")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    add_viz_options(p)
     p.set_defaults(func=cmd_demo)
 
 
@@ -30,9 +33,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     res, results = run_demo(args.out, quick=args.quick, prior=args.prior, checkpoint=args.checkpoint,
                             data_root=args.data_root, workers=args.workers, device=args.device,
-                            log=lambda msg: print(msg, file=sys.stderr))
+                            log=lambda msg: print(msg, file=sys.stderr), viz=viz_options(args, args.out))
     print(res.report())
     for name, passed, detail in results:
         print(f"check {'PASS' if passed else 'FAIL'}: {name}: {detail}")
-    print(f"demo: outputs in {res.fused or args.out}")
+    print(f"demo: outputs in {res.fused or args.out}"
+          + (f"; recording {res.summary['recording']} (gtsam-mamd view it)" if "recording" in res.summary else ""))
     return 0 if all(p for _, p, _ in results) else 1

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from gtsam_mamd.commands.options import add_run_options, run_config
+from gtsam_mamd.commands.options import add_run_options, add_viz_options, run_config, viz_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--poll", type=float, default=2.0, metavar="S", help="--watch: seconds between polls (default: 2)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="--watch: stop after S seconds even if an agent never completes (default: wait)")
+    add_viz_options(p)
     p.set_defaults(func=cmd_fuse)
 
 
@@ -50,6 +51,17 @@ def _recorded_prior(urls: list[str]) -> str:
 
 
 def cmd_fuse(args: argparse.Namespace) -> int:
+    from gtsam_mamd.viz.hooks import open_viz
+
+    viz_opts = viz_options(args, args.out)
+    with open_viz(viz_opts, args.data_root) as viz:
+        code = _fuse(args, viz)
+    if viz_opts.out:
+        print(f"fuse: recording {viz_opts.out}")
+    return code
+
+
+def _fuse(args: argparse.Namespace, viz) -> int:
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
 
@@ -65,7 +77,10 @@ def cmd_fuse(args: argparse.Namespace) -> int:
             print(f"fuse --watch: round with {rnd.keyframes} keyframes ({len(rnd.complete)} of {len(args.agents)} "
                   f"submaps complete): {rnd.decoded} pairs decoded, {rnd.cache_hits} reused, {rnd.seconds:.1f} s",
                   file=sys.stderr)
+            viz.fused(args.out, len(done))
+            done.append(rnd)
 
+        done: list = []
         rounds = watch(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin, poll_s=args.poll,
                        timeout_s=args.timeout, on_round=report)
         if not rounds:
@@ -75,6 +90,7 @@ def cmd_fuse(args: argparse.Namespace) -> int:
         print(f"fuse --watch: {len(rounds)} fusion rounds -> {args.out}")
         return 0
     result = fuse(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin)
+    viz.fused(args.out)
     print(result.summary)
     return 0
 

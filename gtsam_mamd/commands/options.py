@@ -26,3 +26,23 @@ def run_config(args: argparse.Namespace):
     from gtsam_mamd.config import load_config
 
     return load_config(args.config, args.overrides, calib=args.calib)
+
+
+def add_viz_options(p: argparse.ArgumentParser) -> None:
+    """``--viz``, ``--viz-out`` and ``--viz-connect`` (logging for the viewer, :mod:`gtsam_mamd.viz`)."""
+    p.add_argument("--viz", choices=("rerun",), default=None,
+                   help="log the run for viewing with rerun (pip install 'gtsam-mamd[viz]'); without --viz-out "
+                        "or --viz-connect the recording is OUT/recording.rrd")
+    p.add_argument("--viz-out", default=None, metavar="FILE.rrd", help="save the recording here (implies --viz rerun)")
+    p.add_argument("--viz-connect", default=None, metavar="ADDR",
+                   help="stream to a running rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy or a port "
+                        "(implies --viz rerun)")
+
+
+def viz_options(args: argparse.Namespace, run_out: str, agents=()):
+    """The :class:`gtsam_mamd.viz.hooks.VizOptions` of the ``--viz*`` flags (disabled without them)."""
+    from dataclasses import replace
+
+    from gtsam_mamd.viz.hooks import viz_options as make
+
+    return replace(make(args.viz, args.viz_out, args.viz_connect, run_out), agents=tuple(agents))

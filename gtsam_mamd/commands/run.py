@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gtsam_mamd.commands.options import add_run_options
+from gtsam_mamd.commands.options import add_run_options, add_viz_options, viz_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="agents also publish partial submaps every K keyframes (kept if an agent dies)")
     p.add_argument("--no-eval", action="store_true", help="skip the evaluation")
     add_run_options(p, default_prior="mast3r")
+    add_viz_options(p)
     p.set_defaults(func=cmd_run)
 
 
@@ -36,7 +37,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     opts = RunOptions(prior=args.prior, checkpoint=args.checkpoint, config=args.config, overrides=tuple(args.overrides),
                       calib=args.calib, data_root=args.data_root, device=args.device, seed=args.seed,
-                      init_from_gt=args.init_from_gt, publish_every=args.publish_every)
+                      init_from_gt=args.init_from_gt, publish_every=args.publish_every,
+                      viz=viz_options(args, args.out))
     if args.prior == "mast3r":
         from gtsam_mamd.errors import CheckpointError
         from gtsam_mamd.prior.mast3r.prior import resolve_checkpoint
@@ -47,5 +49,5 @@ def cmd_run(args: argparse.Namespace) -> int:
     res = run_pipeline(args.seqs, args.out, opts, workers=args.workers, ray_address=args.ray,
                        shared_origin=args.shared_origin, evaluate=not args.no_eval, fmt=args.format)
     print(res.report())
-    print(f"run: {args.out}/run.json")
+    print(f"run: {args.out}/run.json" + (f", recording {res.summary['recording']}" if "recording" in res.summary else ""))
     return 1 if res.fused is None else 0

@@ -19,6 +19,7 @@ from gtsam_mamd.data.registry import find_data_root
 from gtsam_mamd.pipeline.jobs import RunOptions
 from gtsam_mamd.pipeline.run import PipelineResult, run_pipeline
 from gtsam_mamd.submap.store import Store
+from gtsam_mamd.viz.hooks import VizOptions
 
 
 @dataclass(frozen=True)
@@ -80,8 +81,9 @@ def checks(eval_doc: dict, quick: bool) -> list[tuple[str, bool, str]]:
 
 def run_demo(out: str, quick: bool = False, prior: Optional[str] = None, checkpoint: Optional[str] = None,
              data_root: Optional[str] = None, workers: Optional[int] = None, device: Optional[str] = None,
-             log=print) -> tuple[PipelineResult, list[tuple[str, bool, str]]]:
-    """Render, run, fuse and evaluate; returns the pipeline result and the checks."""
+             log=print, viz: VizOptions = VizOptions()) -> tuple[PipelineResult, list[tuple[str, bool, str]]]:
+    """Render, run, fuse and evaluate (logged for the viewer with ``viz``); returns the pipeline result and
+    the checks."""
     name, why = choose_prior(prior, checkpoint)
     log(f"demo: prior '{name}' ({why})")
     root = Path(data_root) if data_root else find_data_root(None)[0]
@@ -91,7 +93,7 @@ def run_demo(out: str, quick: bool = False, prior: Optional[str] = None, checkpo
     cpu = (device or ("cuda" if _cuda() else "cpu")) == "cpu"
     overrides = (f"dataset.img_size={s.img_size}",) + (CPU_OVERRIDES if cpu else ())
     opts = RunOptions(prior=name, checkpoint=checkpoint, overrides=overrides,
-                      data_root=str(root), device=device)
+                      data_root=str(root), device=device, viz=viz)
     res = run_pipeline([str(p) for p in seqs], out, opts, workers=workers, fmt="replica_multiagent")
     doc = json.loads(Store(res.fused).read_bytes("eval.json")) if res.fused else None
     return res, (checks(doc, quick) if doc else [("fusion", False, "no fused map")])

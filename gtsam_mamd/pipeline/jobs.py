@@ -15,6 +15,8 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from typing import Optional
 
+from gtsam_mamd.viz.hooks import VizOptions
+
 
 @dataclass
 class RunOptions:
@@ -30,6 +32,7 @@ class RunOptions:
     seed: int = 0
     init_from_gt: bool = False
     publish_every: int = 0
+    viz: VizOptions = field(default_factory=VizOptions)
 
     @property
     def needs_gpu(self) -> bool:
@@ -93,6 +96,11 @@ class AgentOutcome:
                 f"{self.counts.get('loop_edges')} loop edges, {self.fps} frames/s on {self.device}")
 
 
+def viz_part(agent_id: int) -> str:
+    """The name of an agent's part of the run's recording."""
+    return f"agent-{agent_id}"
+
+
 def place(job: AgentJob) -> None:
     """Apply the job's placement to this process (call before torch is first imported)."""
     if job.gpu is not None:
@@ -112,6 +120,7 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
     from gtsam_mamd.data.registry import resolve_sequence
     from gtsam_mamd.errors import MamdError
     from gtsam_mamd.prior import make_prior
+    from gtsam_mamd.viz.hooks import open_viz
 
     torch.set_num_threads(job.threads)
     opts = job.options
@@ -121,8 +130,9 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
         cfg = load_config(opts.config, opts.overrides, calib=opts.calib)
         spec = resolve_sequence(job.seq, data_root=opts.data_root, fmt=job.fmt)
         prior = make_prior(opts.prior, checkpoint=opts.checkpoint, device=opts.device, seed=opts.seed)
-        run = run_agent(spec, job.out, prior, cfg, agent_id=job.agent_id, progress=False,
-                        publish_every=opts.publish_every, init_from_gt=opts.init_from_gt)
+        with open_viz(opts.viz.part(viz_part(job.agent_id)), opts.data_root) as viz:
+            run = run_agent(spec, job.out, prior, cfg, agent_id=job.agent_id, progress=False,
+                            publish_every=opts.publish_every, init_from_gt=opts.init_from_gt, viz=viz)
     except MamdError as exc:
         return AgentOutcome(ok=False, error=str(exc), wall_s=time.perf_counter() - t0, **base)
     except Exception as exc:  # an agent's bug must not stop the fleet: report it with its location

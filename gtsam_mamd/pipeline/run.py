@@ -15,14 +15,15 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import PurePosixPath
 from typing import Optional, Sequence
 
 from gtsam_mamd.errors import ConfigError
-from gtsam_mamd.pipeline.jobs import AgentJob, AgentOutcome, RunOptions
+from gtsam_mamd.pipeline.jobs import AgentJob, AgentOutcome, RunOptions, viz_part
 from gtsam_mamd.submap.format import MANIFEST
 from gtsam_mamd.submap.store import Store
+from gtsam_mamd.viz.hooks import merge_parts, open_viz
 
 RUN_FILE = "run.json"
 
@@ -71,6 +72,8 @@ def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOp
         return {"fused": None, "error": "no agent published a submap"}
     t0 = time.perf_counter()
     result = fuse(published, fused, prior, cfg, shared_origin=shared_origin)
+    with open_viz(options.viz.part("server"), options.data_root) as viz:
+        viz.fused(fused)
     doc = {"fused": fused, "fuse_s": round(time.perf_counter() - t0, 3), "fuse_summary": result.summary}
     if evaluate:
         from gtsam_mamd.eval.run_eval import evaluate_run
@@ -95,6 +98,10 @@ def run_pipeline(seqs: Sequence[str], out: str, options: RunOptions, workers: Op
         on_start: local pool only: called with (job, pid) as each agent process starts.
     """
     jobs = agent_jobs(seqs, out, options, fmt)
+    if options.viz.enabled:  # the viewer's layout has a camera tab per agent
+        options = replace(options, viz=replace(options.viz, agents=tuple(PurePosixPath(j.out).name for j in jobs)))
+        for job in jobs:
+            job.options = options
     t0 = time.perf_counter()
     if ray_address is None:
         from gtsam_mamd.pipeline.local import run_local
@@ -112,6 +119,9 @@ def run_pipeline(seqs: Sequence[str], out: str, options: RunOptions, workers: Op
                "agents_s": None if agents_s is None else round(agents_s, 3),
                "total_s": round(time.perf_counter() - t0, 3),
                **{k: v for k, v in server.items() if k != "eval_table"}}
+    recording = merge_parts(options.viz, [viz_part(j.agent_id) for j in jobs] + ["server"])
+    if recording:
+        summary["recording"] = recording
     Store(out).write_bytes(RUN_FILE, json.dumps(summary, indent=2).encode())
     return PipelineResult(outcomes, server.get("fused"), summary, server.get("fuse_summary"), server.get("eval_table"))
 

@@ -6,7 +6,11 @@ and the submap's size on disk per keyframe. The ``mast3r`` figure is computed fr
 its keyframes store (no checkpoint is needed): canonical points and confidences in fp16, RGB,
 the encoder tokens in fp16 and the rows of the retrieval tokens among them. Goal: at most 4 MB per keyframe at 512x384.
 
-    python bench/agent.py [--quick] [--priors simulated rgbd]
+With ``--viz`` (needs the ``viz`` extra), the cost of ``--viz rerun``: the demo's agent (its scene
+size and the ``rgbd`` prior) with and without logging, side by side: frames/s, the logger's own
+time (stage ``viz``) and the recording's size. Goal: at most 10 % slower.
+
+    python bench/agent.py [--quick] [--priors simulated rgbd] [--viz]
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -43,9 +48,13 @@ def mast3r_bytes_per_keyframe(width: int, height: int, retrieval_tokens: int) ->
     return {k: v / MB for k, v in parts.items()}
 
 
-def child(prior_name: str, data_root: str, size: int, out: str) -> dict:
-    """One agent run (in a child process); returns its figures."""
+def child(prior_name: str, data_root: str, size: int, out: str, viz: bool = False,
+          demo_seq: Optional[str] = None) -> dict:
+    """One agent run (in a child process) on ``synth_agent1``, or on a demo sequence with the demo's CPU
+    config; logged to ``OUT.rrd`` with ``viz``; returns its figures."""
     import torch
+
+    from gtsam_mamd.viz.hooks import VizOptions, open_viz
 
     from gtsam_mamd.agent.run import run_agent
     from gtsam_mamd.config import load_config
@@ -54,9 +63,14 @@ def child(prior_name: str, data_root: str, size: int, out: str) -> dict:
     from gtsam_mamd.prior import make_prior
 
     torch.set_num_threads(1)
-    cfg = load_config(overrides=(f"dataset.img_size={size}",))
-    spec = resolve_sequence("synth_agent1", data_root=data_root)
-    run = run_agent(spec, out, make_prior(prior_name, device="cpu"), cfg, progress=False)
+    from gtsam_mamd.pipeline.demo import CPU_OVERRIDES
+
+    cfg = load_config(overrides=(f"dataset.img_size={size}",) + (CPU_OVERRIDES if demo_seq else ()))
+    spec = (resolve_sequence(demo_seq, data_root=data_root, fmt="replica_multiagent") if demo_seq
+            else resolve_sequence("synth_agent1", data_root=data_root))
+    rrd = f"{out}.rrd"
+    with open_viz(VizOptions(out=rrd, recording_id="bench") if viz else None) as logger:
+        run = run_agent(spec, out, make_prior(prior_name, device="cpu"), cfg, progress=False, viz=logger)
     seq = open_sequence(spec, cfg.dataset)
     gt = Trajectory(*seq.gt_trajectory(), "gt")
     est = Trajectory.read(Path(out) / "trajectory.txt")
@@ -70,17 +84,51 @@ def child(prior_name: str, data_root: str, size: int, out: str) -> dict:
             "stage_ms_per_frame": {k: round(1e3 * v / m["counts"]["frames"], 2) for k, v in m["timings"].items()},
             "ate_sim3_m": ate(gt, est, "sim3").stats.rmse, "ate_se3_m": ate(gt, est, "se3").stats.rmse,
             "path_m": path, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
-            "submap_mb": payload / MB, "mb_per_keyframe": payload / MB / max(kfs, 1)}
+            "submap_mb": payload / MB, "mb_per_keyframe": payload / MB / max(kfs, 1),
+            "wall_s": m["wall_seconds"], "viz_s": m["timings"].get("viz", 0.0),
+            "recording_mb": Path(rrd).stat().st_size / MB if viz else 0.0}
+
+
+def run_child(args: list[str]) -> dict:
+    """``child`` in a fresh process (its own peak memory); exits with its error output on failure."""
+    proc = subprocess.run([sys.executable, __file__, "--child", *args], capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.exit(f"agent run {args} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def viz_cost(quick: bool) -> dict:
+    """The demo's first agent with and without ``--viz rerun`` (demo scene size, rgbd prior)."""
+    from gtsam_mamd.pipeline.demo import SIZES, demo_scene
+
+    s = SIZES["quick" if quick else "default"]
+    with tempfile.TemporaryDirectory() as tmp:
+        seq = str(demo_scene(Path(tmp), quick)[0])
+        runs = {mode: run_child(["rgbd", tmp, str(s.img_size), f"{tmp}/out-{mode}", mode, seq])
+                for mode in ("off", "on")}
+    off, on = runs["off"], runs["on"]
+    own = on["viz_s"] / max(on["wall_s"] - on["viz_s"], 1e-9)
+    print(f"\n--viz rerun on the demo's agent ({s.size[0]}x{s.size[1]}, {s.frames} frames, rgbd prior, "
+          "the demo's CPU config):")
+    print(f"  frames/s without {off['fps']:.2f}, with {on['fps']:.2f} (ratio {on['fps'] / off['fps']:.3f}); "
+          f"logging itself {on['viz_s']:.2f} s of {on['wall_s']:.1f} s = {100 * own:.1f} % (goal <= 10 %); "
+          f"recording {on['recording_mb']:.1f} MB")
+    return {"size": list(s.size), "frames": s.frames, "fps_without": off["fps"], "fps_with": on["fps"],
+            "fps_ratio": round(on["fps"] / off["fps"], 4), "viz_s": round(on["viz_s"], 3),
+            "viz_overhead": round(own, 4), "recording_mb": round(on["recording_mb"], 3)}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="160x120, 60 frames instead of 512x384, 300 frames")
     ap.add_argument("--priors", nargs="+", default=["simulated", "rgbd"], choices=["simulated", "rgbd"])
-    ap.add_argument("--child", nargs=4, metavar=("PRIOR", "ROOT", "SIZE", "OUT"), help=argparse.SUPPRESS)
+    ap.add_argument("--viz", action="store_true", help="also the cost of --viz rerun on the demo's agent")
+    ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print(json.dumps(child(args.child[0], args.child[1], int(args.child[2]), args.child[3])))
+        prior, root, size, out, *rest = args.child
+        extra = {"viz": rest[0] == "on", "demo_seq": rest[1]} if rest else {}
+        print(json.dumps(child(prior, root, int(size), out, **extra)))
         return
     print_machine()
     from gtsam_mamd.data.synth import generate_scene
@@ -90,11 +138,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         generate_scene(Path(tmp) / "SynthMultiagent", agents=1, frames=frames, size=(W, H), seed=0)
         for name in args.priors:
-            proc = subprocess.run([sys.executable, __file__, "--child", name, tmp, str(W), f"{tmp}/out-{name}"],
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                sys.exit(f"agent with prior {name} failed:\n{proc.stderr[-3000:]}")
-            results.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+            results.append(run_child([name, tmp, str(W), f"{tmp}/out-{name}"]))
     mast3r = mast3r_bytes_per_keyframe(512, 384, retrieval_tokens=RETRIEVAL_TOKENS)
     print(f"\nsynth_agent1, {W}x{H}, {frames} frames, 1 torch thread")
     print(f"{'prior':>10} {'KF':>4} {'loops':>5} {'fps':>6} {'fps w/o net':>11} {'ATE sim3':>9} {'ATE se3':>8} "
@@ -112,6 +156,8 @@ def main() -> None:
     for r in results:
         headline[r["prior"]] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
                                 if k not in ("prior", "stage_ms_per_frame")}
+    if args.viz:
+        headline["viz"] = viz_cost(args.quick)
     print(json.dumps(headline))
 
 

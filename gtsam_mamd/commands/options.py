@@ -40,9 +40,16 @@ def add_viz_options(p: argparse.ArgumentParser) -> None:
 
 
 def viz_options(args: argparse.Namespace, run_out: str, agents=()):
-    """The :class:`gtsam_mamd.viz.hooks.VizOptions` of the ``--viz*`` flags (disabled without them)."""
+    """The :class:`gtsam_mamd.viz.hooks.VizOptions` of the ``--viz*`` flags (disabled without them).
+
+    Raises:
+        ConfigError: logging asked for without rerun installed (before any agent starts).
+    """
     from dataclasses import replace
 
-    from gtsam_mamd.viz.hooks import viz_options as make
+    from gtsam_mamd.viz.hooks import require_rerun, viz_options as make
 
-    return replace(make(args.viz, args.viz_out, args.viz_connect, run_out), agents=tuple(agents))
+    opts = replace(make(args.viz, args.viz_out, args.viz_connect, run_out), agents=tuple(agents))
+    if opts.enabled:
+        require_rerun()
+    return opts

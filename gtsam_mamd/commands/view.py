@@ -31,13 +31,11 @@ def cmd_view(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from gtsam_mamd.errors import ConfigError
+    from gtsam_mamd.viz.hooks import require_rerun
 
-    try:
-        from gtsam_mamd.viz import recording, viewer
-    except ImportError as exc:
-        from gtsam_mamd.viz.hooks import INSTALL_HINT
+    require_rerun("view")
+    from gtsam_mamd.viz import recording, viewer
 
-        raise ConfigError(f"view needs the rerun SDK ({exc}); {INSTALL_HINT}") from None
     kind = recording.layout(args.path)
     path = Path(args.path)
     if kind == "run":

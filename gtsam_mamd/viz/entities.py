@@ -15,9 +15,9 @@ tree; the reference agent's frame for the server), OpenCV camera axes (x right, 
     /server/inter_agent_edges/<status>     LineStrips3D: accepted | rejected_outlier | rejected_alignment | unverified
     /server/intra_agent_edges/<status>     LineStrips3D: the server's own-agent loops, same statuses
     /gt/<name>/trajectory                  LineStrips3D: ground truth, Sim(3)-aligned to the estimate
-    /plots/<name>/fps                      Scalars: frames per second (last 10 frames)
-    /plots/<name>/match_frac               Scalars: match fraction of each new keyframe edge
-    /plots/server/graph_cost               Scalars: global graph cost after each fusion round
+    /plots/fps/<name>                      Scalars: frames per second (last 10 frames)
+    /plots/match_frac/<name>               Scalars: match fraction of each new keyframe edge
+    /plots/graph_cost                      Scalars: global graph cost after each fusion round
 
 Timelines: ``frame`` (frame index), ``agent_clock`` (the frame's timestamp, seconds) and
 ``server_round`` (fusion round); the server's entities are also stamped with the latest frame
@@ -44,6 +44,8 @@ EDGE_STATUS_COLOURS = {"accepted": (40, 200, 60), "rejected_outlier": (255, 30, 
 #: report.json status -> entity name.
 REPORT_STATUS = {"accepted": "accepted", "rejected_robust": "rejected_outlier",
                  "rejected_alignment": "rejected_alignment", "unverified": "unverified"}
+#: Plots (under ``/plots``) and their titles.
+PLOTS = {"fps": "frames/s", "match_frac": "match fraction", "graph_cost": "graph cost"}
 #: Colours of an agent's own graph edges by kind (RGB).
 EDGE_KIND_COLOURS = {"sequential": (170, 170, 170), "loop": (255, 220, 0)}
 
@@ -65,7 +67,7 @@ def gt_colour(index: int) -> np.ndarray:
 
 def blueprint(agents: Sequence[str] = ()) -> rrb.Blueprint:
     """The default layout: the 3D map, the plots, and one tab per agent camera."""
-    side = [rrb.TimeSeriesView(origin="/plots", name="plots")]
+    side = [rrb.Tabs(*[rrb.TimeSeriesView(origin=f"/plots/{p}", name=name) for p, name in PLOTS.items()])]
     if agents:
         side.append(rrb.Tabs(*[rrb.Spatial2DView(origin=f"/agents/{part(n)}/camera", name=str(n)) for n in agents]))
     return rrb.Blueprint(

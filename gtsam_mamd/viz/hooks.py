@@ -112,6 +112,15 @@ class Viz:
         self.close()
 
 
+def require_rerun(what: str = "--viz rerun") -> None:
+    """Raises ConfigError naming the ``viz`` extra when the rerun SDK cannot be imported."""
+    try:
+        import rerun  # noqa: F401
+        import rerun.chunk  # noqa: F401
+    except ImportError as exc:
+        raise ConfigError(f"{what} needs the rerun SDK >= 0.46 ({exc}); {INSTALL_HINT}") from None
+
+
 def open_viz(options: Optional[VizOptions], data_root: Optional[str] = None) -> Viz:
     """The rerun logger when ``options`` are enabled, else the no-op :class:`Viz`.
 
@@ -120,10 +129,9 @@ def open_viz(options: Optional[VizOptions], data_root: Optional[str] = None) -> 
     """
     if options is None or not options.enabled:
         return Viz()
-    try:
-        from gtsam_mamd.viz.logger import RerunViz
-    except ImportError as exc:
-        raise ConfigError(f"--viz rerun needs the rerun SDK ({exc}); {INSTALL_HINT}") from None
+    require_rerun()
+    from gtsam_mamd.viz.logger import RerunViz
+
     return RerunViz(options, data_root=data_root)
 
 

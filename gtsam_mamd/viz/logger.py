@@ -106,7 +106,7 @@ class RerunViz(Viz):
         E.set_time(rec, frame=record.index, clock=record.timestamp)
         st.times.append(time.perf_counter())
         if len(st.times) > 1:
-            E.log_scalar(rec, f"plots/{E.part(name)}/fps", (len(st.times) - 1) / max(st.times[-1] - st.times[0], 1e-9))
+            E.log_scalar(rec, f"plots/fps/{E.part(name)}", (len(st.times) - 1) / max(st.times[-1] - st.times[0], 1e-9))
         if not st.pinhole and slam.keyframes:
             depth = float(np.nanmedian(slam.keyframes[0].pointmap.X[..., 2].cpu().numpy()))
             E.log_pinhole(rec, name, frame.camera, 0.2 * depth if np.isfinite(depth) and depth > 0 else 0.1)
@@ -124,7 +124,7 @@ class RerunViz(Viz):
             E.log_trajectory(rec, f"agents/{E.part(name)}/trajectory", np.array(st.positions), E.agent_colour(st.index))
         if moved or len(slam.edges) != st.edges:
             for e in slam.edges[st.edges:]:
-                E.log_scalar(rec, f"plots/{E.part(name)}/match_frac", e.match_frac)
+                E.log_scalar(rec, f"plots/match_frac/{E.part(name)}", e.match_frac)
             st.edges = len(slam.edges)
             self._log_edges(name, slam)
 

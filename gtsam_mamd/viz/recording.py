@@ -83,7 +83,7 @@ def log_submap(rec: rr.RecordingStream, name: str, index: int, data: SubmapData,
             if pending:
                 edges_shown += len(pending)
                 for e in pending:
-                    E.log_scalar(rec, f"plots/{E.part(name)}/match_frac", e.get("match_frac", 0.0))
+                    E.log_scalar(rec, f"plots/match_frac/{E.part(name)}", e.get("match_frac", 0.0))
                 E.log_agent_edges(rec, name, edges[:edges_shown], centres)
         if kf >= 0 and kf in row:
             T = data.T_wc[row[kf]] @ fr["T_kf"][f]
@@ -130,7 +130,7 @@ def log_fused(rec: rr.RecordingStream, fused_url: str, round_index: int, options
     _log_report_edges(rec, report, {n: a.keyframes.positions for n, a in run.agents.items()})
     cost = (report.get("residuals") or {}).get("after")
     if cost is not None:
-        E.log_scalar(rec, "plots/server/graph_cost", cost)
+        E.log_scalar(rec, "plots/graph_cost", cost)
     return _fused_gt(rec, run, index, data_root)
 
 

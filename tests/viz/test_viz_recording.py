@@ -40,8 +40,8 @@ def test_fused_recording_entity_tree(run, fused_rows):
         assert f"/server/trajectories/{n}" in fused_rows and f"/server/keyframes/{n}" in fused_rows
     for status in E.EDGE_STATUS_COLOURS:
         assert f"/server/inter_agent_edges/{status}" in fused_rows
-    assert "/server/fused_map" in fused_rows and "/plots/server/graph_cost" in fused_rows
-    assert latest(fused_rows, "/plots/server/graph_cost", "Scalars:scalars") == [12.5]
+    assert "/server/fused_map" in fused_rows and "/plots/graph_cost" in fused_rows
+    assert latest(fused_rows, "/plots/graph_cost", "Scalars:scalars") == [12.5]
     assert latest(fused_rows, "/agents/agent1/camera", "Pinhole:resolution") == [[F.W, F.H]]
     assert latest(fused_rows, "/", "ViewCoordinates:xyz") is not None
 
@@ -97,7 +97,7 @@ def test_submap_recording_and_view_save(run, tmp_path, capsys):
     assert not any(e.startswith("/server") or e.startswith("/agents/agent1") for e in rows)
     loop = latest(rows, "/agents/agent2/edges/loop", "LineStrips3D:colors")
     assert [rgb(c) for c in loop] == [E.EDGE_KIND_COLOURS["loop"]]
-    assert latest(rows, "/plots/agent2/match_frac", "Scalars:scalars") is not None
+    assert latest(rows, "/plots/match_frac/agent2", "Scalars:scalars") is not None
     assert str(out) in capsys.readouterr().out
 
 

@@ -65,13 +65,24 @@ def gt_colour(index: int) -> np.ndarray:
     return ((agent_colour(index).astype(np.int32) + 255) // 2).astype(np.uint8)
 
 
-def blueprint(agents: Sequence[str] = ()) -> rrb.Blueprint:
-    """The default layout: the 3D map, the plots, and one tab per agent camera."""
+def eye(points: np.ndarray) -> rrb.EyeControls3D:
+    """A 3D view's eye looking at (N, 3) world points from above and behind (world y is down)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    centre = points.mean(0)
+    extent = max(float(np.linalg.norm(points.max(0) - points.min(0))), 1e-3)
+    return rrb.EyeControls3D(position=centre + 1.1 * extent * np.array([0.25, -0.75, -0.6]), look_target=centre,
+                             eye_up=[0.0, -1.0, 0.0])
+
+
+def blueprint(agents: Sequence[str] = (), focus: Optional[np.ndarray] = None) -> rrb.Blueprint:
+    """The default layout: the 3D map (looking at ``focus`` points when given, else rerun's automatic
+    eye), the plots, and one tab per agent camera."""
     side = [rrb.Tabs(*[rrb.TimeSeriesView(origin=f"/plots/{p}", name=name) for p, name in PLOTS.items()])]
     if agents:
         side.append(rrb.Tabs(*[rrb.Spatial2DView(origin=f"/agents/{part(n)}/camera", name=str(n)) for n in agents]))
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Spatial3DView(origin="/", name="map", background=[20, 20, 24]),
+        rrb.Horizontal(rrb.Spatial3DView(origin="/", name="map", background=[20, 20, 24],
+                                         eye_controls=None if focus is None or not len(focus) else eye(focus)),
                        rrb.Vertical(*side), column_shares=[3, 1]),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed", timeline="frame"))

@@ -109,7 +109,7 @@ class RerunViz(Viz):
             E.log_scalar(rec, f"plots/fps/{E.part(name)}", (len(st.times) - 1) / max(st.times[-1] - st.times[0], 1e-9))
         if not st.pinhole and slam.keyframes:
             depth = float(np.nanmedian(slam.keyframes[0].pointmap.X[..., 2].cpu().numpy()))
-            E.log_pinhole(rec, name, frame.camera, 0.2 * depth if np.isfinite(depth) and depth > 0 else 0.1)
+            E.log_pinhole(rec, name, frame.camera, 0.1 * depth if np.isfinite(depth) and depth > 0 else 0.1)
             st.pinhole = True
         moved = self._sync_keyframes(name, st, slam, record.index)
         if record.kf >= 0:

@@ -62,7 +62,7 @@ def log_submap(rec: rr.RecordingStream, name: str, index: int, data: SubmapData,
     camera = (data.manifest or {}).get("camera")
     if camera and len(data.kf_id):
         finite = data.X[0][..., 2][np.isfinite(data.X[0][..., 2])]
-        E.log_pinhole(rec, name, Camera.from_dict(camera), 0.2 * float(np.median(finite)) if finite.size else 0.1)
+        E.log_pinhole(rec, name, Camera.from_dict(camera), 0.1 * float(np.median(finite)) if finite.size else 0.1)
     shown: set[int] = set()
     edges_shown = 0
     positions = []
@@ -212,7 +212,11 @@ def build_recording(path: Union[str, Path], out: Union[str, Path], options: VizO
                 notes.append(f"agent {entry.get('name')}: its own map is not shown ({exc})")
                 continue
             agents.append((str(entry["name"]), _agent_index(data.manifest, k), data))
-    rec.save(str(tmp), default_blueprint=E.blueprint([a[0] for a in agents]))
+    if kind == "fused":
+        focus = np.concatenate([a.keyframes.positions for a in open_run(str(path)).agents.values()])
+    else:
+        focus = np.concatenate([d.T_wc[:, :3, 3] for _, _, d in agents])
+    rec.save(str(tmp), default_blueprint=E.blueprint([a[0] for a in agents], focus))
     try:
         E.log_world(rec)
         for name, index, data in agents:

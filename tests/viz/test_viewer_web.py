@@ -97,7 +97,7 @@ def test_web_viewer_renders_agents(recording, tmp_path):
             browser.call("Emulation.setDeviceMetricsOverride", width=SIZE[0], height=SIZE[1], deviceScaleFactor=1,
                          mobile=False)
             browser.call("Page.navigate", url=url)
-            deadline = time.monotonic() + 90
+            deadline = time.monotonic() + 240  # software WebGL on a shared CPU can be slow
             filled, near, png = 0.0, [0] * agents, b""
             while time.monotonic() < deadline:
                 time.sleep(3)

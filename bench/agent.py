@@ -54,17 +54,15 @@ def child(prior_name: str, data_root: str, size: int, out: str, viz: bool = Fals
     config; logged to ``OUT.rrd`` with ``viz``; returns its figures."""
     import torch
 
-    from gtsam_mamd.viz.hooks import VizOptions, open_viz
-
     from gtsam_mamd.agent.run import run_agent
     from gtsam_mamd.config import load_config
     from gtsam_mamd.data.registry import open_sequence, resolve_sequence
     from gtsam_mamd.eval.ate import Trajectory, ate
+    from gtsam_mamd.pipeline.demo import CPU_OVERRIDES
     from gtsam_mamd.prior import make_prior
+    from gtsam_mamd.viz.hooks import VizOptions, open_viz
 
     torch.set_num_threads(1)
-    from gtsam_mamd.pipeline.demo import CPU_OVERRIDES
-
     cfg = load_config(overrides=(f"dataset.img_size={size}",) + (CPU_OVERRIDES if demo_seq else ()))
     spec = (resolve_sequence(demo_seq, data_root=data_root, fmt="replica_multiagent") if demo_seq
             else resolve_sequence("synth_agent1", data_root=data_root))
@@ -76,16 +74,16 @@ def child(prior_name: str, data_root: str, size: int, out: str, viz: bool = Fals
     est = Trajectory.read(Path(out) / "trajectory.txt")
     m = run.manifest
     payload = sum(f.stat().st_size for f in Path(out).rglob("*") if f.is_file())
-    kfs = m["counts"]["keyframes"]
+    kfs = m.counts.keyframes
     path = float(np.sum(np.linalg.norm(np.diff(gt.poses[:, :3, 3], axis=0), axis=1)))
-    return {"prior": prior_name, "frames": m["counts"]["frames"], "keyframes": kfs,
-            "loop_edges": m["counts"]["loop_edges"], "fps": m["fps"],
-            "fps_excluding_network": m["fps_excluding_network"],
-            "stage_ms_per_frame": {k: round(1e3 * v / m["counts"]["frames"], 2) for k, v in m["timings"].items()},
+    return {"prior": prior_name, "frames": m.counts.frames, "keyframes": kfs,
+            "loop_edges": m.counts.loop_edges, "fps": m.fps,
+            "fps_excluding_network": m.fps_excluding_network,
+            "stage_ms_per_frame": {k: round(1e3 * v / m.counts.frames, 2) for k, v in m.timings.items()},
             "ate_sim3_m": ate(gt, est, "sim3").stats.rmse, "ate_se3_m": ate(gt, est, "se3").stats.rmse,
             "path_m": path, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
             "submap_mb": payload / MB, "mb_per_keyframe": payload / MB / max(kfs, 1),
-            "wall_s": m["wall_seconds"], "viz_s": m["timings"].get("viz", 0.0),
+            "wall_s": m.wall_seconds, "viz_s": m.timings.get("viz", 0.0),
             "recording_mb": Path(rrd).stat().st_size / MB if viz else 0.0}
 
 

@@ -22,11 +22,11 @@ import numpy as np
 import rerun as rr
 
 from factors import sim3
-from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.errors import DataError, MamdError
 from gtsam_mamd.eval.ate import Trajectory, joint_ate
-from gtsam_mamd.eval.run_eval import REPORT, RunAgent, locate_ground_truth, open_run
-from gtsam_mamd.submap.format import MANIFEST, STATUS_CODES, SubmapData
+from gtsam_mamd.eval.run_eval import locate_ground_truth
+from gtsam_mamd.server.format import REPORT, TRANSFORMS, RunAgent, open_run
+from gtsam_mamd.submap.format import MANIFEST, STATUS_CODES, Manifest, SubmapData
 from gtsam_mamd.submap.reader import read_submap
 from gtsam_mamd.submap.store import Store
 from gtsam_mamd.viz import entities as E
@@ -50,19 +50,18 @@ def log_aligned_gt(rec: rr.RecordingStream, pairs: Mapping[str, tuple[Trajectory
     return []
 
 
-def _agent_index(manifest: Optional[dict], fallback: int) -> int:
-    agent = (manifest or {}).get("agent") or {}
-    return int(agent["id"]) if isinstance(agent.get("id"), int) else fallback
+def _agent_index(manifest: Optional[Manifest], fallback: int) -> int:
+    return int(manifest.agent.id) if manifest is not None else fallback
 
 
 def log_submap(rec: rr.RecordingStream, name: str, index: int, data: SubmapData, options: VizOptions) -> None:
     """Replay one agent's submap on the frame and agent-clock timelines (see the module docstring)."""
     fr = data.frames
     row = {int(k): r for r, k in enumerate(data.kf_id)}
-    camera = (data.manifest or {}).get("camera")
-    if camera and len(data.kf_id):
+    camera = data.manifest.camera
+    if camera is not None and len(data.kf_id):
         finite = data.X[0][..., 2][np.isfinite(data.X[0][..., 2])]
-        E.log_pinhole(rec, name, Camera.from_dict(camera), 0.1 * float(np.median(finite)) if finite.size else 0.1)
+        E.log_pinhole(rec, name, camera, 0.1 * float(np.median(finite)) if finite.size else 0.1)
     shown: set[int] = set()
     edges_shown = 0
     positions = []
@@ -93,9 +92,9 @@ def log_submap(rec: rr.RecordingStream, name: str, index: int, data: SubmapData,
             E.log_trajectory(rec, f"agents/{E.part(name)}/trajectory", np.array(positions), E.agent_colour(index))
 
 
-def _fused_frame(manifests: Sequence[Optional[dict]], trajectories: Sequence[Trajectory]) -> tuple[int, float]:
+def _fused_frame(manifests: Sequence[Optional[Manifest]], trajectories: Sequence[Trajectory]) -> tuple[int, float]:
     """The latest frame index (from the manifests' frame counts) and timestamp the fused agents reached."""
-    counts = [int(((m or {}).get("counts") or {}).get("frames") or 0) for m in manifests]
+    counts = [int(m.counts.frames) if m is not None else 0 for m in manifests]
     frame = max([c - 1 for c in counts if c > 0] or [max(len(t.timestamps) for t in trajectories) - 1])
     return frame, float(max(np.max(t.timestamps) for t in trajectories))
 
@@ -116,8 +115,8 @@ def log_fused(rec: rr.RecordingStream, fused_url: str, round_index: int, options
         colour = E.agent_colour(index[n])
         E.log_trajectory(rec, f"server/trajectories/{E.part(n)}", trajs[n].positions, colour)
         rec.log(f"server/keyframes/{E.part(n)}", rr.Points3D(a.keyframes.positions, colors=colour, radii=-4.0))
-    if store.exists("transforms.json"):
-        for n, t in (json.loads(store.read_bytes("transforms.json")).get("agents") or {}).items():
+    if store.exists(TRANSFORMS):
+        for n, t in (json.loads(store.read_bytes(TRANSFORMS)).get("agents") or {}).items():
             if n in run.agents:
                 rec.log(f"agents/{E.part(n)}", E.transform(np.array(t["T_fused"])))
     if run.map_xyz is not None and len(run.map_xyz):
@@ -201,8 +200,7 @@ def build_recording(path: Union[str, Path], out: Union[str, Path], options: VizO
     agents: list[tuple[str, int, SubmapData]] = []
     if kind == "submap":
         data = read_submap(str(path))
-        agents.append((str((data.manifest.get("agent") or {}).get("name") or Path(path).name),
-                       _agent_index(data.manifest, 0), data))
+        agents.append((str(data.manifest.agent.name or Path(path).name), _agent_index(data.manifest, 0), data))
     else:
         report = json.loads(Store(str(path)).read_bytes(REPORT)) if (Path(path) / REPORT).is_file() else {}
         for k, entry in enumerate(report.get("agents") or []):

@@ -26,6 +26,7 @@ from gtsam_mamd.eval.overlap import depth_overlap
 from gtsam_mamd.graph.edges import Edge
 from gtsam_mamd.prior import make_prior
 from gtsam_mamd.server import PairCache, fuse
+from gtsam_mamd.submap.format import AgentInfo
 from gtsam_mamd.submap.reader import read_submap
 from gtsam_mamd.submap.writer import write_submap
 from tests.conftest import SYNTH_OVERRIDES
@@ -96,8 +97,8 @@ def test_agent_transforms_match_the_truth(clean, gts, synth_submaps):
         s_true = float(sim3.scale(own[a]) / sim3.scale(own[ref]))
         for which in ("T_initial", "T_fused"):
             T = np.array(result.transforms["agents"][a][which])
-            assert _rotation_deg(T, R_true) < 1.0, (a, which)
-            assert abs(float(sim3.scale(T)) / s_true - 1) < 0.02, (a, which)
+            rot, scale_err = _rotation_deg(T, R_true), abs(float(sim3.scale(T)) / s_true - 1)
+            assert rot < 1.0 and scale_err < 0.02, f"{a} {which}: rotation {rot:.3f} deg, scale error {scale_err:.4f}"
 
 
 def test_outputs_and_report(clean, synth_submaps):
@@ -217,7 +218,7 @@ def _moved_submap(src: Path, dst: str, name: str, offset: np.ndarray) -> str:
     enc = dict(data.encodings)
     enc["T_wc_gt"] = enc["T_wc_gt"].copy()
     enc["T_wc_gt"][:, :3, 3] += offset
-    manifest = dict(data.manifest, agent={"id": 7, "name": name})
+    manifest = dataclasses.replace(data.manifest, agent=AgentInfo(7, name))
     write_submap(dst, dataclasses.replace(data, manifest=manifest, encodings=enc))
     return dst
 

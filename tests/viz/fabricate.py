@@ -17,7 +17,7 @@ from factors import sim3
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.ply import ply_bytes
 from gtsam_mamd.data.tum import format_tum
-from gtsam_mamd.submap.format import STATUS_CODES, SubmapData
+from gtsam_mamd.submap.format import STATUS_CODES, AgentInfo, Manifest, RunCounts, SubmapData
 from gtsam_mamd.submap.store import Store
 from gtsam_mamd.submap.writer import write_submap
 
@@ -60,8 +60,7 @@ def agent_submap(k: int, name: str) -> SubmapData:
     T_kf = [sim3.relative(poses[kf_frames[kf_of[f]]], poses[f]) for f in range(FRAMES)]
     edges = [{"i": i, "j": i + 1, "kind": "sequential", "match_frac": 0.8} for i in range(K - 1)]
     edges.append({"i": 0, "j": K - 1, "kind": "loop", "match_frac": 0.5})
-    manifest = {"agent": {"id": k, "name": name}, "camera": CAMERA.to_dict(), "counts": {"frames": FRAMES},
-                "complete": True}
+    manifest = Manifest(agent=AgentInfo(id=k, name=name), camera=CAMERA, counts=RunCounts(frames=FRAMES))
     return SubmapData(
         manifest=manifest, kf_id=np.arange(K), frame_index=np.array(kf_frames), timestamp=stamps[kf_frames],
         T_wc=np.array([poses[f] for f in kf_frames]), X=np.repeat(X[None], K, 0).astype(np.float16),

@@ -8,6 +8,8 @@ fix_scale: null
 prior:
   name: mast3r
   checkpoint: null  # null: $MAST3R_CHECKPOINT
+  # MASt3R's retrieval model for retrieval.method asmk; null: $MAST3R_RETRIEVAL_CHECKPOINT, else none
+  retrieval_checkpoint: null
   device: null  # null: cuda if available, else cpu
   precision: auto  # MASt3R autocast: auto (fp16 on CUDA, fp32 on CPU), fp32, fp16, bf16
   retrieval_tokens: 300
@@ -108,10 +110,16 @@ local_opt:
 
 retrieval:
   k: 3
-  # minimum selective-kernel score in [0, 1] (retrieval/scoring.py); null: the prior's own
+  # minimum score on the method's scale; null: the method's default. asmk: 5e-3 (MASt3R-SLAM's).
+  # trainingfree-fallback: selective-kernel score in [0, 1] (retrieval/scoring.py), the prior's own
   # (PointmapPrior.retrieval_min_score: 0.1 for encoder tokens, 0.2 for the rgbd prior's RootSIFT,
-  # from bench/retrieval.py). MASt3R-SLAM's ASMK threshold 5e-3 would admit every keyframe here.
+  # from bench/retrieval.py); ASMK's 5e-3 would admit every keyframe there.
   min_thresh: null
+  # asmk | trainingfree-fallback; null: asmk when a retrieval checkpoint is given
+  # (--retrieval-checkpoint or $MAST3R_RETRIEVAL_CHECKPOINT), else trainingfree-fallback
+  method: null
+  # true: the predecessor never takes one of the k retrieval slots (the old rule)
+  exclude_predecessor: false
   # every retrieval.KeyframeIndex (agents and server)
   index:
     proj_dim: 128
@@ -133,6 +141,8 @@ server:
   min_match_frac: 0.1
   use_agent_edges: true
   batch: 8
+  edge_workers: 1  # processes decoding + matching candidates (1: serial, 0: one per core)
+  edge_ray: null  # Ray address for the edge tasks instead (auto, local)
   align_points: 300
   align_inlier_rel: 0.05
   align_iterations: 300
@@ -144,3 +154,6 @@ server:
   map_conf: 1.5
   map_stride: 1
   color_by_agent: false
+
+kernels:
+  backend: auto  # auto: compiled CPU kernels (numba, the `fast` extra) when installed; torch: always torch

@@ -19,6 +19,7 @@ import yaml
 
 from gtsam_mamd import CONFIG_DIR
 from gtsam_mamd.errors import ConfigError
+from gtsam_mamd.kernels import set_backend
 
 #: The pointmap priors of :mod:`gtsam_mamd.prior` (``prior.name``).
 PriorName = Literal["mast3r", "rgbd", "simulated"]
@@ -131,13 +132,17 @@ class RetrievalConfig:
     """Keyframe retrieval for loop edges and relocalisation (MASt3R-SLAM's ``retrieval`` section)."""
 
     k: int = 3
+    #: Score threshold on the method's scale; None: the method's default (ASMK: 5e-3, as MASt3R-SLAM;
+    #: the fallback: the prior's ``PointmapPrior.retrieval_min_score``).
     min_thresh: Optional[float] = None
     index: RetrievalIndexConfig = field(default_factory=RetrievalIndexConfig)
-
-    @property
-    def method(self) -> str:
-        """The retrieval method, recorded in every manifest and checked by the server."""
-        return RETRIEVAL_METHOD
+    #: ``asmk`` (MASt3R's retrieval head and codebook, spec §7.1) or ``trainingfree-fallback`` (raw
+    #: descriptors, gtsam_mamd/prior/retrieval_method.py); None: asmk when a retrieval checkpoint is given.
+    #: Recorded in every manifest; the server refuses submaps of another method.
+    method: Optional[str] = None
+    #: Keep the predecessor out of the k retrieval slots (every keyframe then gets up to k loop
+    #: candidates); False: the predecessor takes a slot when retrieved, as MASt3R-SLAM (spec §7.2-§7.3).
+    exclude_predecessor: bool = False
 
 
 @dataclass
@@ -167,6 +172,11 @@ class ServerConfig:
     use_agent_edges: bool = True
     #: Pairs decoded and matched per prior call.
     batch: int = 8
+    #: Processes that decode and match the candidates in parallel (1: serially, 0: one per core);
+    #: each gets cores / edge_workers torch threads.
+    edge_workers: int = 1
+    #: Ray cluster address for the edge tasks instead of local processes (``auto``, ``local``), or null.
+    edge_ray: Optional[str] = None
     #: Matched points sampled per inter-agent edge for the Sim(3) alignment.
     align_points: int = 300
     #: RANSAC inlier distance, as a fraction of the median depth of the matched points.
@@ -340,6 +350,9 @@ class PriorConfig:
     name: PriorName = "mast3r"
     #: MASt3R checkpoint (``.pth`` or Hugging Face folder); None: ``$MAST3R_CHECKPOINT``.
     checkpoint: Optional[str] = None
+    #: MASt3R's retrieval model (``..._retrieval_trainingfree.pth``, its codebook beside it) for the
+    #: ``asmk`` retrieval; None: ``$MAST3R_RETRIEVAL_CHECKPOINT``, else none (``trainingfree-fallback``).
+    retrieval_checkpoint: Optional[str] = None
     #: torch device; None: CUDA when available, else the CPU.
     device: Optional[str] = None
     #: MASt3R's encoder/decoder autocast precision.
@@ -352,6 +365,15 @@ class PriorConfig:
     seed: int = 0
     rgbd: RGBDConfig = field(default_factory=RGBDConfig)
     simulated: SimulatedNoise = field(default_factory=SimulatedNoise)
+
+
+@dataclass
+class KernelsConfig:
+    """Which implementation runs the dense loops (matching, refinement, tracking IRLS)."""
+
+    #: ``auto``: the compiled CPU kernels (numba, the ``fast`` extra) on CPU tensors when numba
+    #: is installed, torch otherwise; ``torch``: always the torch reference.
+    backend: str = "auto"
 
 
 @dataclass
@@ -370,6 +392,7 @@ class Config:
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     reloc: RelocConfig = field(default_factory=RelocConfig)
     server: ServerConfig = field(default_factory=ServerConfig)
+    kernels: KernelsConfig = field(default_factory=KernelsConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -490,10 +513,11 @@ def apply_overrides(cfg: Any, overrides: Iterable[str]) -> Any:
 
 
 def prior_overrides(name: Optional[str] = None, checkpoint: Optional[str] = None, device: Optional[str] = None,
-                    seed: Optional[int] = None) -> tuple[str, ...]:
+                    seed: Optional[int] = None, retrieval_checkpoint: Optional[str] = None) -> tuple[str, ...]:
     """The ``prior`` settings given (not None) as overrides, e.g. ``("prior.name=\"rgbd\"",)``
-    (the ``--prior``, ``--checkpoint``, ``--device`` and ``--seed`` flags)."""
-    given = {"name": name, "checkpoint": checkpoint, "device": device, "seed": seed}
+    (the ``--prior``, ``--checkpoint``, ``--device``, ``--seed`` and ``--retrieval-checkpoint`` flags)."""
+    given = {"name": name, "checkpoint": checkpoint, "device": device, "seed": seed,
+             "retrieval_checkpoint": retrieval_checkpoint}
     return tuple(f"prior.{key}={json.dumps(value)}" for key, value in given.items() if value is not None)
 
 
@@ -513,4 +537,6 @@ def load_config(path: Optional[Union[str, Path]] = None, overrides: Iterable[str
         cfg = _apply(cfg, data, str(file))
     if calib:
         cfg.use_calib = True
-    return apply_overrides(cfg, overrides)
+    cfg = apply_overrides(cfg, overrides)
+    set_backend(cfg.kernels.backend)  # validates the name; the dense loops read it per call
+    return cfg

@@ -19,6 +19,11 @@ def add_run_options(p: argparse.ArgumentParser,
     p.add_argument("--checkpoint", default=None, metavar="PATH",
                    help="MASt3R checkpoint MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth "
                         "(default: prior.checkpoint, else $MAST3R_CHECKPOINT)")
+    p.add_argument("--retrieval-checkpoint", default=None, metavar="PATH",
+                   help="MASt3R's retrieval model MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric_retrieval_"
+                        "trainingfree.pth, its _codebook.pkl beside it: ASMK retrieval as in the paper "
+                        "(default: prior.retrieval_checkpoint, else $MAST3R_RETRIEVAL_CHECKPOINT; without "
+                        "either, retrieval.method trainingfree-fallback)")
     p.add_argument("--config", default=None, metavar="FILE", help="run configuration YAML (default: configs/base.yaml)")
     p.add_argument("--calib", action="store_true", help="calibrated mode (configs/calib.yaml unless --config)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
@@ -33,10 +38,38 @@ def run_overrides(args: argparse.Namespace) -> tuple[str, ...]:
     """``--set`` overrides, then the prior flags that were given."""
     from gtsam_mamd.config import prior_overrides
 
-    return tuple(args.overrides) + prior_overrides(args.prior, args.checkpoint, args.device, args.seed)
+    return tuple(args.overrides) + prior_overrides(args.prior, args.checkpoint, args.device, args.seed,
+                                                   args.retrieval_checkpoint)
 
 
 def run_config(args: argparse.Namespace):
     from gtsam_mamd.config import load_config
 
     return load_config(args.config, run_overrides(args), calib=args.calib)
+
+
+def add_viz_options(p: argparse.ArgumentParser) -> None:
+    """``--viz``, ``--viz-out`` and ``--viz-connect`` (logging for the viewer, :mod:`gtsam_mamd.viz`)."""
+    p.add_argument("--viz", choices=("rerun",), default=None,
+                   help="log the run for viewing with rerun (pip install 'gtsam-mamd[viz]'); without --viz-out "
+                        "or --viz-connect the recording is OUT/recording.rrd")
+    p.add_argument("--viz-out", default=None, metavar="FILE.rrd", help="save the recording here (implies --viz rerun)")
+    p.add_argument("--viz-connect", default=None, metavar="ADDR",
+                   help="stream to a running rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy or a port "
+                        "(implies --viz rerun)")
+
+
+def viz_options(args: argparse.Namespace, run_out: str, agents=()):
+    """The :class:`gtsam_mamd.viz.hooks.VizOptions` of the ``--viz*`` flags (disabled without them).
+
+    Raises:
+        ConfigError: logging asked for without rerun installed (before any agent starts).
+    """
+    from dataclasses import replace
+
+    from gtsam_mamd.viz.hooks import require_rerun, viz_options as make
+
+    opts = replace(make(args.viz, args.viz_out, args.viz_connect, run_out), agents=tuple(agents))
+    if opts.enabled:
+        require_rerun()
+    return opts

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gtsam_mamd.commands.options import add_run_options, run_overrides
+from gtsam_mamd.commands.options import add_run_options, add_viz_options, run_overrides, viz_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="agents also publish partial submaps every K keyframes (kept if an agent dies)")
     p.add_argument("--no-eval", action="store_true", help="skip the evaluation")
     add_run_options(p)
+    add_viz_options(p)
     p.set_defaults(func=cmd_run)
 
 
@@ -36,7 +37,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from gtsam_mamd.pipeline.run import run_pipeline
 
     opts = RunOptions(config=args.config, overrides=run_overrides(args), calib=args.calib, data_root=args.data_root,
-                      init_from_gt=args.init_from_gt, publish_every=args.publish_every)
+                      init_from_gt=args.init_from_gt, publish_every=args.publish_every,
+                      viz=viz_options(args, args.out))
     prior = opts.load_config().prior
     if prior.name == "mast3r":
         from gtsam_mamd.errors import CheckpointError
@@ -49,5 +51,5 @@ def cmd_run(args: argparse.Namespace) -> int:
     res = run_pipeline(args.seqs, args.out, opts, workers=args.workers, ray_address=args.ray,
                        shared_origin=args.shared_origin, evaluate=not args.no_eval, fmt=args.format)
     print(res.report())
-    print(f"run: {args.out}/run.json")
+    print(f"run: {args.out}/run.json" + (f", recording {res.summary['recording']}" if "recording" in res.summary else ""))
     return 1 if res.fused is None else 0

@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Optional
 if TYPE_CHECKING:
     from gtsam_mamd.config import Config
 
+from gtsam_mamd.viz.hooks import VizOptions
+
 
 @dataclass
 class RunOptions:
@@ -31,6 +33,7 @@ class RunOptions:
     data_root: Optional[str] = None
     init_from_gt: bool = False
     publish_every: int = 0
+    viz: VizOptions = field(default_factory=VizOptions)
 
     def load_config(self) -> "Config":
         """The run configuration (raises ConfigError naming the file or override)."""
@@ -100,6 +103,11 @@ class AgentOutcome:
                 f"{self.counts.get('loop_edges')} loop edges, {self.fps} frames/s on {self.device}")
 
 
+def viz_part(agent_id: int) -> str:
+    """The name of an agent's part of the run's recording."""
+    return f"agent-{agent_id}"
+
+
 def place(job: AgentJob) -> None:
     """Apply the job's placement to this process (call before torch is first imported)."""
     if job.gpu is not None:
@@ -118,6 +126,7 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
     from gtsam_mamd.data.registry import resolve_sequence
     from gtsam_mamd.errors import MamdError
     from gtsam_mamd.prior import make_prior
+    from gtsam_mamd.viz.hooks import open_viz
 
     torch.set_num_threads(job.threads)
     opts = job.options
@@ -127,8 +136,9 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
         cfg = opts.load_config()
         spec = resolve_sequence(job.seq, data_root=opts.data_root, fmt=job.fmt)
         prior = make_prior(cfg)
-        run = run_agent(spec, job.out, prior, cfg, agent_id=job.agent_id, progress=False,
-                        publish_every=opts.publish_every, init_from_gt=opts.init_from_gt)
+        with open_viz(opts.viz.part(viz_part(job.agent_id)), opts.data_root) as viz:
+            run = run_agent(spec, job.out, prior, cfg, agent_id=job.agent_id, progress=False,
+                            publish_every=opts.publish_every, init_from_gt=opts.init_from_gt, viz=viz)
     except MamdError as exc:
         return AgentOutcome(ok=False, error=str(exc), wall_s=time.perf_counter() - t0, **base)
     except Exception as exc:  # an agent's bug must not stop the fleet: report it with its location

@@ -35,6 +35,7 @@ from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.kinds import EdgeKind, LoopStatus
 from gtsam_mamd.prior.base import PointmapPrior
+from gtsam_mamd.prior.retrieval_method import choose
 from gtsam_mamd.server.align import Alignment, estimate_alignment
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey, load_buffer
 from gtsam_mamd.server.format import COMPONENT_PREFIX, REPORT, TRANSFORMS, component_map, keyframes_file, trajectory_file
@@ -270,13 +271,14 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
     decoded0, hits0 = cache.decoded, cache.hits
     model = ResidualModel.resolve(cfg, prior)
     with timer.stage("read"):
-        buf = load_buffer(submap_urls, prior, model, cfg.retrieval.method)
+        setup = choose(prior, cfg.retrieval.method, cfg.server.min_score, encodes=False)
+        buf = load_buffer(submap_urls, prior, model, setup.method)
     if not buf.agents:
         reasons = "; ".join(f"{s.url}: {s.reason}" for s in buf.skipped) or "no submap given"
         raise SubmapError(f"nothing to fuse: {reasons}")
     with timer.stage("retrieval"):
-        candidates = propose(buf, cfg.server, prior.retrieval_threshold(cfg.server.min_score),
-                             build_index(buf, cfg.retrieval.index), extra_candidates)
+        candidates = propose(buf, cfg.server, setup.min_score, build_index(buf, cfg.retrieval.index, setup),
+                             extra_candidates)
     with timer.stage("edges"):
         verified = verify(buf, candidates, prior, cfg, cache)
     accepted = [v.edge for v in verified if v.accepted]

@@ -7,7 +7,8 @@ wins, in this order):
   graph);
 - ``agent``: the agent's own edges (``edges.json``; the submap stores only which pairs, so they are
   decoded and matched again);
-- ``retrieval``: one :class:`retrieval.KeyframeIndex` over all keyframes; every keyframe queries
+- ``retrieval``: one retrieval index over all keyframes (the submaps' method,
+  gtsam_mamd/prior/retrieval_method.py); every keyframe queries
   its own agent (skipping itself and its ``intra_exclude`` neighbours) and, separately, all other
   agents;
 - ``injected``: pairs the caller adds (tests inject wrong loops this way).
@@ -27,11 +28,13 @@ from typing import Iterable, Optional, Sequence
 from factors import sim3
 from gtsam_mamd.config import Config, RetrievalIndexConfig, ServerConfig
 from gtsam_mamd.errors import ConfigError
-from gtsam_mamd.graph.edges import Edge, match_pairs
+from gtsam_mamd.graph.edges import Edge
 from gtsam_mamd.kinds import CandidateSource, EdgeKind
 from gtsam_mamd.prior.base import PointmapPrior
+from gtsam_mamd.prior.retrieval_method import Retrieval
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey
-from retrieval import KeyframeIndex
+from gtsam_mamd.server.parallel import edge_workers, match_pairs_parallel
+from retrieval import AsmkIndex, KeyframeIndex
 
 #: Candidate sources, in order of precedence.
 SOURCES = tuple(CandidateSource)
@@ -124,19 +127,26 @@ def _kind(buf: GlobalBuffer, i: int, j: int) -> EdgeKind:
     return EdgeKind.SEQUENTIAL if abs(gids.index(i) - gids.index(j)) == 1 else EdgeKind.LOOP
 
 
-def build_index(buf: GlobalBuffer, cfg: RetrievalIndexConfig) -> KeyframeIndex:
-    """One retrieval index over all keyframes: keyframe id = global id, agent id = buffer index."""
+def build_index(buf: GlobalBuffer, cfg: RetrievalIndexConfig, setup: Optional[Retrieval] = None
+                ) -> KeyframeIndex | AsmkIndex:
+    """One retrieval index over all keyframes: keyframe id = global id, agent id = buffer index.
+
+    Args:
+        cfg: the fallback index's parameters.
+        setup: the retrieval method (default: the fallback).
+    """
     dims = {buf.agent(g).data.retrieval[0].shape[1] for g in buf.keyframes}
     if len(dims) != 1:
         raise ConfigError(f"the submaps' retrieval descriptors differ in dimension ({sorted(dims)}); "
                           "fuse only submaps made with one prior")
-    index = KeyframeIndex(dims.pop(), **asdict(cfg))
+    dim = dims.pop()
+    index = KeyframeIndex(dim, **asdict(cfg)) if setup is None else setup.new_index(dim, cfg)
     for gid, kf in buf.keyframes.items():
         index.add(gid, buf.agent_of[gid], kf.frame.encoding.retrieval)
     return index
 
 
-def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: KeyframeIndex,
+def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: KeyframeIndex | AsmkIndex,
             extra: Iterable[tuple[KeyframeKey, KeyframeKey]] = ()) -> list[Candidate]:
     """All candidate edges, de-duplicated per unordered pair, in a deterministic order.
 
@@ -189,7 +199,8 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
     """Decode and match every candidate (cached pairs are not decoded again) and apply the rule.
 
     Args:
-        cfg: ``server.min_match_frac`` and ``server.batch``, ``local_opt.Q_conf``, ``matching``.
+        cfg: ``server.min_match_frac``, ``server.batch``, ``server.edge_workers`` / ``edge_ray`` (see
+            :mod:`gtsam_mamd.server.parallel`), ``local_opt.Q_conf``, ``matching``.
         cache: pairs decoded before; new pairs are added to it.
 
     Returns:
@@ -209,8 +220,10 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
     if prior.capabilities.needs_pose_guess:
         guesses = [sim3.relative(buf.keyframes[c.i].T_wc, buf.keyframes[c.j].T_wc) if c.kind == EdgeKind.SEQUENTIAL
                    else None for c in todo]
-    new = match_pairs(prior, [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in todo], cfg.local_opt.Q_conf,
-                      cfg.matching, guesses=guesses, kinds=[c.kind for c in todo], batch=max(1, cfg.server.batch))
+    pairs = [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in todo]
+    new = match_pairs_parallel(prior, pairs, cfg.local_opt.Q_conf, cfg.matching, guesses, [c.kind for c in todo],
+                               max(1, cfg.server.batch), edge_workers(cfg.server, len(pairs), prior),
+                               cfg.server.edge_ray)
     for c, e in zip(todo, new):
         cache.put(buf.key_of[c.i], buf.key_of[c.j], e)
         cache.decoded += 1

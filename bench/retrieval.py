@@ -10,7 +10,7 @@ Three parts, in one run:
    random-weight retrieval head of the official shape (1024-d pre-whitening, 300 tokens) and
    :class:`retrieval.AsmkIndex` over a random ``--words``-word codebook (64k as released). Each
    keyframe queries, then is added, as the agents do. Random weights say nothing of quality.
-3. **Candidate rule** (spec §7.2): the agents on the synthetic scene with the predecessor taking one
+3. **Candidate rule** (MASt3R-SLAM's ``main.py``): the agents on the synthetic scene with the predecessor taking one
    of the k slots (MASt3R-SLAM, the default) and kept out of them (``retrieval.exclude_predecessor``):
    loop candidates, loop edges, edges, ATE and time.
 

@@ -136,12 +136,12 @@ class RetrievalConfig:
     #: the fallback: the prior's ``PointmapPrior.retrieval_min_score``).
     min_thresh: Optional[float] = None
     index: RetrievalIndexConfig = field(default_factory=RetrievalIndexConfig)
-    #: ``asmk`` (MASt3R's retrieval head and codebook, spec §7.1) or ``trainingfree-fallback`` (raw
-    #: descriptors, gtsam_mamd/prior/retrieval_method.py); None: asmk when a retrieval checkpoint is given.
+    #: ``asmk`` (MASt3R's retrieval head and codebook, MASt3R-SLAM's ``retrieval_database.py``) or
+    #: ``trainingfree-fallback`` (raw descriptors, gtsam_mamd/prior/retrieval_method.py); None: asmk when a retrieval checkpoint is given.
     #: Recorded in every manifest; the server refuses submaps of another method.
     method: Optional[str] = None
     #: Keep the predecessor out of the k retrieval slots (every keyframe then gets up to k loop
-    #: candidates); False: the predecessor takes a slot when retrieved, as MASt3R-SLAM (spec §7.2-§7.3).
+    #: candidates); False: the predecessor takes a slot when retrieved, as MASt3R-SLAM's ``main.py``.
     exclude_predecessor: bool = False
 
 

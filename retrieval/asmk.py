@@ -1,6 +1,6 @@
 """ASMK: the aggregated selective match kernel over binarised residuals of a visual-word codebook, on FAISS.
 
-This is the retrieval of MASt3R-SfM that MASt3R-SLAM uses (spec §7.1). With a codebook of K visual
+This is the retrieval of MASt3R-SfM that MASt3R-SLAM uses (its ``retrieval_database.py``). With a codebook of K visual
 words ``c_w`` (K, d) and an image's local descriptors ``x_t`` (T, d):
 
 1. **Assignment.** Each descriptor goes to its ``m`` nearest words by L2 distance (a FAISS

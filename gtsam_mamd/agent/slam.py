@@ -8,7 +8,7 @@ docs/fidelity.md), single-threaded and deterministic:
   keyframe rule fires, the frame becomes a keyframe with the pointmap of its tracking pass; it gets
   an edge to its predecessor (always kept) and to the keyframes retrieval proposes (kept when both
   directions reach ``local_opt.min_match_frac``); then the whole graph is optimised by LM. As in
-  MASt3R-SLAM (spec §7.2-§7.3) the query returns the top ``retrieval.k`` keyframes and the
+  MASt3R-SLAM's ``main.py`` the query returns the top ``retrieval.k`` keyframes and the
   predecessor may be one of them (``retrieval.exclude_predecessor`` keeps it out, so that every
   keyframe gets up to k loop candidates).
 - **RELOC** (after tracking loss): each frame gets a mono prediction and is matched against the

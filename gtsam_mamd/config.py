@@ -137,7 +137,8 @@ class RetrievalConfig:
     min_thresh: Optional[float] = None
     index: RetrievalIndexConfig = field(default_factory=RetrievalIndexConfig)
     #: ``asmk`` (MASt3R's retrieval head and codebook, MASt3R-SLAM's ``retrieval_database.py``) or
-    #: ``trainingfree-fallback`` (raw descriptors, gtsam_mamd/prior/retrieval_method.py); None: asmk when a retrieval checkpoint is given.
+    #: ``trainingfree-fallback`` (raw descriptors, gtsam_mamd/prior/retrieval_method.py); None: asmk when a
+    #: retrieval checkpoint is given.
     #: Recorded in every manifest; the server refuses submaps of another method.
     method: Optional[str] = None
     #: Keep the predecessor out of the k retrieval slots (every keyframe then gets up to k loop

@@ -3,7 +3,8 @@
 Two methods, one interface (``add`` / ``query`` / ``save`` of :mod:`retrieval`):
 
 - ``asmk``: the paper's (MASt3R-SfM's training-free retrieval, MASt3R-SLAM's
-  ``retrieval_database.py``). The ``mast3r`` prior runs MASt3R's retrieval head on the encoder tokens (gtsam_mamd/prior/mast3r/retrieval.py) and the index
+  ``retrieval_database.py``). The ``mast3r`` prior runs MASt3R's retrieval head on the encoder
+  tokens (gtsam_mamd/prior/mast3r/retrieval.py) and the index
   is :class:`retrieval.AsmkIndex` over the 64k-word codebook. Scores are ASMK similarities in [0, 1]
   (a keyframe queried against itself scores well below 1, as the query uses 5 words per token and
   the database 1); MASt3R-SLAM keeps hits above **5e-3**, the default here.

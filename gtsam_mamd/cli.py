@@ -15,7 +15,7 @@ Command = Callable[[argparse.Namespace], int]
 
 #: The command modules of :mod:`gtsam_mamd.commands`, in ``--help`` order; each has
 #: ``register(subparsers)``, which sets the parser's ``func``.
-COMMANDS = ("agent", "fuse", "run", "eval", "demo", "synth")
+COMMANDS = ("agent", "fuse", "run", "eval", "demo", "synth", "export")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    if hasattr(sys.stdout, "reconfigure"):  # summaries reach a pipe or log file line by line, as they happen
+        sys.stdout.reconfigure(line_buffering=True)
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Optional[Command] = getattr(args, "func", None)

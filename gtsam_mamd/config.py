@@ -1,6 +1,8 @@
 """Typed configuration: YAML files in ``configs/`` mirrored by dataclasses, one per section.
 
-A YAML file may name a parent with ``inherit: base.yaml`` (resolved relative to the file).
+A YAML file may name a parent with ``inherit: base.yaml``, resolved relative to the file, else
+among the packaged configurations (``gtsam_mamd.CONFIG_DIR``), so that a user's own file can
+inherit ``base.yaml`` or ``calib.yaml`` of an installed package.
 Overrides are dotted keys, ``tracking.huber=2.0``. Unknown sections or keys are errors that
 name the file and the key, so that a typo never silently falls back to a default.
 """
@@ -210,6 +212,14 @@ def _apply(obj: Any, data: dict, where: str) -> None:
             setattr(obj, key, _coerce(value, hints[key], f"{where}.{key}"))
 
 
+def _parent_file(path: Path, parent: str) -> Path:
+    """The file named by ``inherit: parent`` in ``path``: beside it, else a packaged configuration."""
+    beside = path.parent / parent
+    if beside.is_file() or not (CONFIG_DIR / parent).is_file():
+        return beside
+    return CONFIG_DIR / parent
+
+
 def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> list[tuple[Path, dict]]:
     """The chain of (file, mapping) from the root parent to ``path``."""
     path = path.resolve()
@@ -226,7 +236,7 @@ def _read_yaml(path: Path, seen: tuple[Path, ...] = ()) -> list[tuple[Path, dict
     parent = data.pop("inherit", None)
     chain: list[tuple[Path, dict]] = []
     if parent is not None:
-        chain = _read_yaml(path.parent / parent, seen + (path,))
+        chain = _read_yaml(_parent_file(path, str(parent)), seen + (path,))
     return chain + [(path, data)]
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +10,6 @@ from typing import Callable, Optional, Union
 import gtsam
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from gtsam_mamd import __version__
 from gtsam_mamd.agent.slam import AgentSLAM
@@ -20,6 +18,7 @@ from gtsam_mamd.data.preprocess import network_frames
 from gtsam_mamd.data.registry import SequenceSpec, open_sequence
 from gtsam_mamd.errors import DataError
 from gtsam_mamd.prior.base import PointmapPrior
+from gtsam_mamd.progress import Progress
 from gtsam_mamd.submap.format import STATUS_CODES, SubmapData
 from gtsam_mamd.submap.writer import write_submap
 from gtsam_mamd.timing import StageTimer
@@ -115,7 +114,8 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         prior: the pointmap prior.
         cfg: the run configuration (``dataset`` selects and preprocesses the frames).
         agent_id: id in retrieval and the submap; defaults to the sequence's agent id.
-        progress: show a progress bar on stderr.
+        progress: show the progress on stderr (a bar on a terminal, else a line every
+            :data:`~gtsam_mamd.progress.PLAIN_EVERY` frames).
         publish_every: also publish a partial submap every this many keyframes (0: only at the end).
         on_frame: called with each processed frame's index (tests use it to interrupt a run).
         init_from_gt: start from the ground-truth pose of the first frame instead of the identity
@@ -132,7 +132,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
     camera_net = None
     t0 = time.perf_counter()
     published_kfs = 0
-    bar = tqdm(total=len(seq), desc=spec.name, unit="frame", file=sys.stderr, dynamic_ncols=True) if progress else None
+    bar = Progress(len(seq), spec.name) if progress else None
 
     def publish(complete: bool) -> dict:
         manifest = build_manifest(slam, spec, len(seq), prior, cfg, timer, time.perf_counter() - t0, camera_net,
@@ -148,8 +148,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         camera_net = net.camera
         slam.process(net)
         if bar is not None:
-            bar.set_postfix(kf=len(slam.keyframes), lost=slam.stats.lost)
-            bar.update(1)
+            bar.update(keyframes=len(slam.keyframes), lost=slam.stats.lost)
         if publish_every and len(slam.keyframes) - published_kfs >= publish_every:
             publish(complete=False)
             published_kfs = len(slam.keyframes)

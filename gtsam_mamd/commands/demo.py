@@ -30,8 +30,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     res, results = run_demo(args.out, quick=args.quick, prior=args.prior, checkpoint=args.checkpoint,
                             data_root=args.data_root, workers=args.workers, device=args.device,
-                            log=lambda msg: print(msg, file=sys.stderr))
-    print(res.report())
+                            log=lambda msg: print(msg, file=sys.stderr), report=print)
     for name, passed, detail in results:
         print(f"check {'PASS' if passed else 'FAIL'}: {name}: {detail}")
     print(f"demo: outputs in {res.fused or args.out}")

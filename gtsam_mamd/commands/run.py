@@ -45,7 +45,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.ray is None and not Path(opts.checkpoint).exists():  # fail once here, not in every agent
             raise CheckpointError(f"MASt3R checkpoint {opts.checkpoint}: no such file; pass --checkpoint PATH")
     res = run_pipeline(args.seqs, args.out, opts, workers=args.workers, ray_address=args.ray,
-                       shared_origin=args.shared_origin, evaluate=not args.no_eval, fmt=args.format)
-    print(res.report())
+                       shared_origin=args.shared_origin, evaluate=not args.no_eval, fmt=args.format, log=print)
     print(f"run: {args.out}/run.json")
     return 1 if res.fused is None else 0

@@ -341,6 +341,19 @@ def _gt_files(gt: Union[Mapping[str, Union[str, Path]], Sequence[str], None],
     return items
 
 
+def ground_truths(run: Run, data_root: Optional[Union[str, Path]] = None,
+                  gt: Union[Mapping[str, Union[str, Path]], Sequence[str], None] = None) -> dict[str, GroundTruth]:
+    """Every agent's ground truth (see :func:`locate_ground_truth`; ``gt`` as in :func:`evaluate_run`)."""
+    gt_files = _gt_files(gt, list(run.agents))
+    return {n: locate_ground_truth(a, data_root, gt_files.get(n)) for n, a in run.agents.items()}
+
+
+def keyframe_alignment(run: Run, gts: Mapping[str, GroundTruth], names: Sequence[str]) -> np.ndarray:
+    """The evaluation's (4, 4) Sim(3) from the run's frame onto the ground truth's: one joint
+    Umeyama fit of the keyframes of the agents ``names`` (the map's alignment before ICP)."""
+    return joint_ate({n: (gts[n].trajectory, run.agents[n].keyframes) for n in names}, "sim3").T_align
+
+
 def _names(run: Run, gts: Mapping[str, GroundTruth], sequence: Optional[str]) -> tuple[str, Optional[str]]:
     """The table column and dataset of the run: a submap's sequence name, a fused run's scene."""
     specs = [g.spec for g in gts.values() if g.spec is not None]
@@ -376,7 +389,7 @@ def _recon(run: Run, gts: Mapping[str, GroundTruth], icp: bool) -> tuple[Optiona
         clouds[name] = keyframe_gt_cloud(g.sequence, g.trajectory, run.agents[name].keyframes.timestamps)
     if not in_map or len(clouds) != len(in_map):
         return None, notes
-    T = joint_ate({n: (gts[n].trajectory, run.agents[n].keyframes) for n in in_map}, "sim3").T_align
+    T = keyframe_alignment(run, gts, in_map)
     keep = np.ones(len(run.map_xyz), bool) if run.map_labels is None else \
         np.isin(run.map_labels, [names.index(n) for n in in_map])
     reference = voxel_downsample(np.concatenate(list(clouds.values())), RECON_VOXEL)
@@ -502,8 +515,7 @@ def evaluate_run(run: Union[str, Path], out: Optional[Union[str, Path]] = None,
     """
     r = open_run(run)
     names = list(r.agents)
-    gt_files = _gt_files(gt, names)
-    gts = {n: locate_ground_truth(a, data_root, gt_files.get(n)) for n, a in r.agents.items()}
+    gts = ground_truths(r, data_root, gt)
     ate = {"keyframes": evaluate_agents({n: (gts[n].trajectory, a.keyframes) for n, a in r.agents.items()})}
     if all(a.frames is not None for a in r.agents.values()):
         ate["frames"] = evaluate_agents({n: (gts[n].trajectory, a.frames) for n, a in r.agents.items()})

@@ -80,8 +80,12 @@ def checks(eval_doc: dict, quick: bool) -> list[tuple[str, bool, str]]:
 
 def run_demo(out: str, quick: bool = False, prior: Optional[str] = None, checkpoint: Optional[str] = None,
              data_root: Optional[str] = None, workers: Optional[int] = None, device: Optional[str] = None,
-             log=print) -> tuple[PipelineResult, list[tuple[str, bool, str]]]:
-    """Render, run, fuse and evaluate; returns the pipeline result and the checks."""
+             log=print, report=None) -> tuple[PipelineResult, list[tuple[str, bool, str]]]:
+    """Render, run, fuse and evaluate; returns the pipeline result and the checks.
+
+    ``log`` gets the demo's progress messages, ``report`` the lines of the pipeline's report as
+    they become known (see :func:`~gtsam_mamd.pipeline.run.run_pipeline`).
+    """
     name, why = choose_prior(prior, checkpoint)
     log(f"demo: prior '{name}' ({why})")
     root = Path(data_root) if data_root else find_data_root(None)[0]
@@ -92,6 +96,6 @@ def run_demo(out: str, quick: bool = False, prior: Optional[str] = None, checkpo
     overrides = (f"dataset.img_size={s.img_size}",) + (CPU_OVERRIDES if cpu else ())
     opts = RunOptions(prior=name, checkpoint=checkpoint, overrides=overrides,
                       data_root=str(root), device=device)
-    res = run_pipeline([str(p) for p in seqs], out, opts, workers=workers, fmt="replica_multiagent")
+    res = run_pipeline([str(p) for p in seqs], out, opts, workers=workers, fmt="replica_multiagent", log=report)
     doc = json.loads(Store(res.fused).read_bytes("eval.json")) if res.fused else None
     return res, (checks(doc, quick) if doc else [("fusion", False, "no fused map")])

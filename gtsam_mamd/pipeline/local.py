@@ -60,12 +60,14 @@ def _died(job: AgentJob, exitcode: Optional[int]) -> AgentOutcome:
 
 
 def run_local(jobs: Sequence[AgentJob], workers: Optional[int] = None,
-              on_start: Optional[Callable[[AgentJob, int], None]] = None) -> list[AgentOutcome]:
+              on_start: Optional[Callable[[AgentJob, int], None]] = None,
+              on_done: Optional[Callable[[AgentOutcome], None]] = None) -> list[AgentOutcome]:
     """Run the agent jobs in spawned processes; returns one outcome per job, in job order.
 
     Args:
         workers: parallel agents (see :func:`plan_placement`, which this calls).
         on_start: called with each job and its process id when its process starts.
+        on_done: called with each outcome as its agent ends (in the order they end).
     """
     workers = plan_placement(jobs, workers)
     ctx = mp.get_context("spawn")
@@ -92,4 +94,6 @@ def run_local(jobs: Sequence[AgentJob], workers: Optional[int] = None,
                     result = None
             proc.join()
             outcomes[k] = AgentOutcome(**result) if result is not None else _died(job, proc.exitcode)
+            if on_done is not None:
+                on_done(outcomes[k])
     return [outcomes[k] for k in range(len(jobs))]

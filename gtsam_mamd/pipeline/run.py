@@ -17,7 +17,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import PurePosixPath
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 from gtsam_mamd.errors import ConfigError
 from gtsam_mamd.pipeline.jobs import AgentJob, AgentOutcome, RunOptions
@@ -39,11 +39,16 @@ class PipelineResult:
 
     def report(self) -> str:
         """The console report: one line per agent, the server's summary, the evaluation table."""
-        lines = [o.describe() for o in self.outcomes]
-        failed = [o for o in self.outcomes if not o.ok]
-        if failed:
-            lines.append(f"{len(failed)} of {len(self.outcomes)} agents failed; the fusion used what they published")
+        lines = [o.describe() for o in self.outcomes] + _failures(self.outcomes)
         return "\n".join(lines + [t for t in (self.fuse_summary, self.eval_table) if t])
+
+
+def _failures(outcomes: Sequence[AgentOutcome]) -> list[str]:
+    """The line on failed agents, if any."""
+    failed = [o for o in outcomes if not o.ok]
+    if not failed:
+        return []
+    return [f"{len(failed)} of {len(outcomes)} agents failed; the fusion used what they published"]
 
 
 def agent_jobs(seqs: Sequence[str], out: str, options: RunOptions, fmt: Optional[str] = None) -> list[AgentJob]:
@@ -57,8 +62,11 @@ def agent_jobs(seqs: Sequence[str], out: str, options: RunOptions, fmt: Optional
 
 
 def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOptions, shared_origin: bool = False,
-                      evaluate: bool = True) -> dict:
-    """The server step and the evaluation on the submaps the agents published (any that exist)."""
+                      evaluate: bool = True, log: Optional[Callable[[str], None]] = None) -> dict:
+    """The server step and the evaluation on the submaps the agents published (any that exist).
+
+    ``log`` is called with the server's summary as soon as the fusion ends, then with the table.
+    """
     from gtsam_mamd.config import load_config
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
@@ -72,18 +80,22 @@ def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOp
     t0 = time.perf_counter()
     result = fuse(published, fused, prior, cfg, shared_origin=shared_origin)
     doc = {"fused": fused, "fuse_s": round(time.perf_counter() - t0, 3), "fuse_summary": result.summary}
+    if log is not None:
+        log(result.summary)
     if evaluate:
         from gtsam_mamd.eval.run_eval import evaluate_run
 
         ev = evaluate_run(fused, data_root=options.data_root)
         doc["eval_table"] = ev.table
         doc["eval"] = ev.files
+        if log is not None:
+            log(ev.table)
     return doc
 
 
 def run_pipeline(seqs: Sequence[str], out: str, options: RunOptions, workers: Optional[int] = None,
                  ray_address: Optional[str] = None, shared_origin: bool = False, evaluate: bool = True,
-                 fmt: Optional[str] = None, on_start=None) -> PipelineResult:
+                 fmt: Optional[str] = None, on_start=None, log: Optional[Callable[[str], None]] = None) -> PipelineResult:
     """Run the agents (local process pool, or Ray tasks with ``ray_address``), fuse, evaluate.
 
     Args:
@@ -93,15 +105,19 @@ def run_pipeline(seqs: Sequence[str], out: str, options: RunOptions, workers: Op
         ray_address: Ray cluster address, or ``local`` for a Ray instance on this machine.
         shared_origin: fuse assuming all agents started in one known frame (``--shared-origin``).
         on_start: local pool only: called with (job, pid) as each agent process starts.
+        log: called with the lines of :meth:`PipelineResult.report` as they become known: each
+            agent's line when it ends (with Ray: when all have), the server's summary, the table.
     """
     jobs = agent_jobs(seqs, out, options, fmt)
     t0 = time.perf_counter()
     if ray_address is None:
         from gtsam_mamd.pipeline.local import run_local
 
-        outcomes = run_local(jobs, workers, on_start)
+        outcomes = run_local(jobs, workers, on_start, None if log is None else lambda o: log(o.describe()))
         agents_s = time.perf_counter() - t0
-        server = fuse_and_evaluate(outcomes, out, options, shared_origin, evaluate)
+        for line in _failures(outcomes) if log is not None else ():
+            log(line)
+        server = fuse_and_evaluate(outcomes, out, options, shared_origin, evaluate, log)
     else:
         from gtsam_mamd.pipeline.ray_backend import run_ray
 
@@ -113,7 +129,10 @@ def run_pipeline(seqs: Sequence[str], out: str, options: RunOptions, workers: Op
                "total_s": round(time.perf_counter() - t0, 3),
                **{k: v for k, v in server.items() if k != "eval_table"}}
     Store(out).write_bytes(RUN_FILE, json.dumps(summary, indent=2).encode())
-    return PipelineResult(outcomes, server.get("fused"), summary, server.get("fuse_summary"), server.get("eval_table"))
+    result = PipelineResult(outcomes, server.get("fused"), summary, server.get("fuse_summary"), server.get("eval_table"))
+    if log is not None and ray_address is not None:  # the Ray backend returns everything at the end
+        log(result.report())
+    return result
 
 
 @dataclass

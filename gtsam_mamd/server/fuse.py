@@ -16,7 +16,8 @@ Stages (each timed in the report):
        keyframes/<agent>.txt      the fused keyframe poses, TUM
        map.ply                    keyframe points of the reference component, property ``agent``
        map_component<k>.ply       the points of each further component (own frame), if any
-       transforms.json            per-agent Sim(3) into the global frame
+       transforms.json            per-agent Sim(3) into the global frame, and the Sim(3) scale of
+                                  each fused keyframe (``keyframe_scales``, in keyframes/ order)
        report.json                written last: loops per agent pair, rejected edges, residuals,
                                   timings, skipped agents and components
 """
@@ -355,7 +356,8 @@ def _placed_by(buf: GlobalBuffer, alignment: Alignment, a: int) -> str:
 def _transforms(buf: GlobalBuffer, alignment: Alignment, poses: dict[int, np.ndarray]) -> dict:
     """transforms.json: per agent the initial, estimated and fused Sim(3) into the global frame.
 
-    ``T_fused`` is the Sim(3) fit of the agent's own keyframe positions onto its fused ones.
+    ``T_fused`` is the Sim(3) fit of the agent's own keyframe positions onto its fused ones;
+    ``keyframe_scales`` the scale of each fused keyframe pose, which its TUM line drops.
     """
     agents = {}
     for a in buf.agents:
@@ -366,6 +368,7 @@ def _transforms(buf: GlobalBuffer, alignment: Alignment, poses: dict[int, np.nda
         comp = alignment.component[a.index]
         agents[a.name] = {"component": comp, "frame_of": buf.agents[alignment.components[comp][0]].name,
                           "T_initial": T0.tolist(), "T_estimated": alignment.estimated[a.index].tolist(),
-                          "T_fused": T_fused.tolist(), "scale": float(sim3.scale(T_fused))}
+                          "T_fused": T_fused.tolist(), "scale": float(sim3.scale(T_fused)),
+                          "keyframe_scales": [float(sim3.scale(poses[g])) for g in a.gids]}
     return {"convention": "p_global = T p_agent (4x4 Sim(3), p = s R p + t)",
             "reference": buf.agents[0].name, "shared_origin": alignment.shared_origin, "agents": agents}

@@ -56,8 +56,12 @@ def _assert_same(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
 
 
 def test_local_pool_equals_the_steps_one_by_one(synth_root, stepwise, tmp_path):
-    res = run_pipeline(SEQS, str(tmp_path / "run"), _options(synth_root), workers=2)
+    logged: list[str] = []
+    res = run_pipeline(SEQS, str(tmp_path / "run"), _options(synth_root), workers=2, log=logged.append)
     assert all(o.ok for o in res.outcomes) and res.fused is not None
+    # each line as it became known: the agents (in the order they ended), the server, the table
+    assert sorted(logged[:len(SEQS)]) == sorted(o.describe() for o in res.outcomes)
+    assert logged[len(SEQS):] == [res.fuse_summary, res.eval_table]
     _assert_same(stepwise, _fused_trajectories(res.fused))
     summary = json.loads((tmp_path / "run" / "run.json").read_text())
     assert summary["backend"] == "local" and summary["failed"] == []

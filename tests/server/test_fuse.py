@@ -23,6 +23,7 @@ from gtsam_mamd.data.ply import read_ply
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.eval.ate import Trajectory, ate, joint_ate
 from gtsam_mamd.eval.overlap import depth_overlap
+from gtsam_mamd.export.run import export_run
 from gtsam_mamd.graph.edges import Edge
 from gtsam_mamd.prior import make_prior
 from gtsam_mamd.server import PairCache, fuse
@@ -120,7 +121,20 @@ def test_outputs_and_report(clean, synth_submaps):
     assert set(np.unique(cloud["agent"]).tolist()) == {0, 1, 2} and len(cloud["xyz"]) > 10000
     transforms = json.loads((out / "transforms.json").read_text())
     assert np.allclose(transforms["agents"][AGENTS[0]]["T_initial"], np.eye(4))
+    for agent in result.buffer.agents:  # the keyframes' Sim(3) scales, which their TUM lines drop
+        assert np.allclose(transforms["agents"][agent.name]["keyframe_scales"],
+                           [sim3.scale(result.poses[g]) for g in agent.gids])
     assert "fused 3 agent(s)" in result.summary and len(result.summary.splitlines()) < 40
+
+
+def test_export_reads_the_fused_folder(clean, tmp_path):
+    """The exported trajectories of a fused folder are the server's, rebuilt from its files."""
+    _, _, out = clean
+    res = export_run(out, "tum", tmp_path / "tum")
+    assert [a.name for a in res.scene.agents] == list(AGENTS)
+    for a in AGENTS:
+        np.testing.assert_allclose(np.loadtxt(tmp_path / "tum" / f"{a}.txt"),
+                                   np.loadtxt(out / "trajectories" / f"{a}.txt"), atol=1e-5, err_msg=a)
 
 
 def test_refusion_reuses_the_cache_and_warm_starts(clean, cfg, prior, gts, synth_submaps, tmp_path):

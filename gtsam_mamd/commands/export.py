@@ -25,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stride", type=int, default=DEFAULT_STRIDE,
                    help="points on every STRIDE-th pixel of each keyframe (default: %(default)s)")
     p.add_argument("--text", action="store_true", help="colmap: write the text model instead of the binary one")
+    p.add_argument("--frames", action="store_true",
+                   help="colmap, nerfstudio: register every frame with a pose, not only the keyframes (images "
+                        "re-read from the agents' sequences)")
     p.add_argument("--align-to-gt", action="store_true",
                    help="apply the evaluation's Sim(3) onto the ground truth (sequences re-opened from the manifests)")
     p.add_argument("--data-root", default=None, metavar="DIR", help="dataset root (default: $MAMD_DATA, else ./data)")
@@ -37,7 +40,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.stride < 1:
         raise ConfigError(f"--stride must be >= 1, got {args.stride}")
     res = export_run(args.run, args.fmt, args.out, conf=args.conf, stride=args.stride, text=args.text,
-                     align_to_gt=args.align_to_gt, data_root=args.data_root)
+                     frames=args.frames, align_to_gt=args.align_to_gt, data_root=args.data_root)
     meta = res.metadata
     units = "scale-ambiguous (arbitrary units)" if meta["scale_ambiguous"] else "metres"
     print(f"export {args.fmt}: {len(meta['agents'])} agent(s), {len(res.files)} files, {units} -> {res.out}")

@@ -4,14 +4,16 @@ and one file per agent)."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from typing import Optional, Union
 
 import cv2
 import numpy as np
 
 from factors import sim3
 from gtsam_mamd.data.ply import ply_bytes
-from gtsam_mamd.export.scene import AgentScene, Scene
+from gtsam_mamd.export.scene import AgentScene, Scene, sequence_images
 from gtsam_mamd.submap.store import Store
 
 MAP_PLY = "map.ply"
@@ -71,6 +73,55 @@ def write_keyframe_images(store: Store, scene: Scene, folder: str = "images") ->
             rel = f"{folder}/{a.image_name(index)}"
             store.write_bytes(rel, png_bytes(a.data.rgb[r]))
             files.append(rel)
+    return files
+
+
+@dataclass
+class View:
+    """A registered image: an agent's keyframe (with its points) or, with ``--frames``, any frame.
+
+    Attributes:
+        agent: its agent.
+        frame_index: the frame's index in the agent's sequence.
+        T_wc: (4, 4) camera-to-world Sim(3) in the scene's frame.
+        points: a keyframe's exported points, None for another frame.
+    """
+
+    agent: AgentScene
+    frame_index: int
+    T_wc: np.ndarray
+    points: Optional[KeyframePoints]
+
+    @property
+    def name(self) -> str:
+        return self.agent.image_name(self.frame_index)
+
+
+def views(scene: Scene, conf: float, stride: int, frames: bool = False) -> list[View]:
+    """The registered images of every agent: its keyframes, or every frame with a pose (``frames``)."""
+    out = []
+    for a in scene.agents:
+        pts = {int(a.data.frame_index[p.row]): p for p in keyframe_points(a, conf, stride)}
+        if frames:
+            indices, _, poses = a.frame_poses()
+            out += [View(a, int(i), T, pts.get(int(i))) for i, T in zip(indices, poses)]
+        else:
+            out += [View(a, i, a.T_wc[p.row], p) for i, p in pts.items()]
+    return out
+
+
+def write_view_images(store: Store, scene: Scene, views_: list[View],
+                      data_root: Optional[Union[str, os.PathLike]] = None) -> list[str]:
+    """The image of every view at ``images/<agent>/<frame>.png``: keyframes from the submap, other
+    frames from the agent's sequence (re-opened under ``data_root``); returns the paths written."""
+    files = write_keyframe_images(store, scene)
+    for a in scene.agents:
+        wanted = {v.frame_index for v in views_ if v.agent is a and v.points is None}
+        if not wanted:
+            continue
+        for index, rgb in sequence_images(a, wanted, data_root):
+            store.write_bytes(f"images/{a.image_name(index)}", png_bytes(rgb))
+            files.append(f"images/{a.image_name(index)}")
     return files
 
 

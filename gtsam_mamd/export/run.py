@@ -29,7 +29,8 @@ class ExportResult:
 
 
 def export_run(run: Union[str, os.PathLike], fmt: str, out: Union[str, os.PathLike],
-               conf: float = PLY_CONF_THRESHOLD, stride: int = DEFAULT_STRIDE, text: bool = False, align_to_gt: bool = False,
+               conf: float = PLY_CONF_THRESHOLD, stride: int = DEFAULT_STRIDE, text: bool = False,
+               frames: bool = False, align_to_gt: bool = False,
                data_root: Optional[Union[str, os.PathLike]] = None) -> ExportResult:
     """Export a run.
 
@@ -40,23 +41,26 @@ def export_run(run: Union[str, os.PathLike], fmt: str, out: Union[str, os.PathLi
         conf: points and depth only where the keyframe's confidence is above this.
         stride: points on every ``stride``-th pixel of each keyframe (``colmap``, ``nerfstudio``, ``ply``).
         text: ``colmap``: the text model instead of the binary one.
+        frames: ``colmap``, ``nerfstudio``: register every frame with a pose, not only the
+            keyframes (their images re-read from the agents' sequences).
         align_to_gt: move everything by the evaluation's Sim(3) onto the ground truth.
-        data_root: dataset root for the ground truth of registered sequences.
+        data_root: dataset root of registered sequences (ground truth, ``frames``' images).
     """
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r} (choose from {', '.join(FORMATS)})")
     scene = load_scene(run, conf, align_to_gt, data_root)
     store = Store(out)
     if fmt == "colmap":
-        files = export_colmap(scene, store, conf, stride, text)
+        files = export_colmap(scene, store, conf, stride, text, frames, data_root)
     elif fmt == "nerfstudio":
-        files = export_nerfstudio(scene, store, conf, stride)
+        files = export_nerfstudio(scene, store, conf, stride, frames, data_root)
     elif fmt == "depth":
         files = export_depth(scene, store, conf)
     elif fmt == "ply":
         files = export_ply(scene, store, conf, stride)
     else:
         files = export_trajectories(scene, store, fmt)
-    meta = {"format": fmt, "confidence_threshold": conf, "stride": stride, **scene.metadata(), "files": files}
+    meta = {"format": fmt, "confidence_threshold": conf, "stride": stride, "frames": frames, **scene.metadata(),
+            "files": files}
     store.write_bytes(EXPORT_JSON, json.dumps(meta, indent=2).encode())
     return ExportResult(store.url, files + [EXPORT_JSON], meta, scene)

@@ -9,15 +9,19 @@ conventions.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional, Union
+from typing import Iterable, Iterator, Optional, Union
 
 import numpy as np
 
 from factors import sim3
+from gtsam_mamd.config import Config, DatasetConfig
 from gtsam_mamd.data.camera import Camera
+from gtsam_mamd.data.preprocess import network_frames
+from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.errors import DataError
 from gtsam_mamd.eval.run_eval import Run, ground_truths, keyframe_alignment, open_run
 from gtsam_mamd.submap.format import SubmapData
@@ -190,6 +194,33 @@ def _fused_keyframes(store: Store, run: Run, name: str, data: SubmapData, scales
     T = traj.poses.copy()
     T[:, :3, :3] *= np.asarray(s, dtype=np.float64)[:, None, None]
     return T
+
+
+def sequence_images(agent: AgentScene, indices: Iterable[int],
+                    data_root: Optional[Union[str, Path]] = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(frame index, (H, W, 3) uint8 image) of the given frames, from the agent's sequence re-opened
+    from its manifest and preprocessed as the agent did (the keyframe images' resolution).
+
+    Raises:
+        DataError: the sequence cannot be opened, or lacks one of the frames.
+    """
+    m = agent.data.manifest
+    seq = m.get("sequence") if isinstance(m.get("sequence"), dict) else {}
+    key = seq.get("name") if seq.get("registered") else seq.get("path")
+    if not key:
+        raise DataError(f"agent {agent.name}: its manifest names no sequence to take the frames' images from")
+    ds = (m.get("config") or {}).get("dataset") or {}
+    names = {f.name for f in dataclasses.fields(DatasetConfig)}
+    cfg = Config(use_calib=bool(m.get("use_calib")), dataset=DatasetConfig(**{k: v for k, v in ds.items() if k in names}))
+    sequence = open_sequence(resolve_sequence(key, data_root=data_root, fmt=seq.get("format")), cfg.dataset)
+    wanted = set(int(i) for i in indices)
+    for frame, _ in network_frames(sequence, cfg):
+        if frame.index in wanted:
+            wanted.discard(frame.index)
+            yield frame.index, frame.rgb
+        if not wanted:
+            return
+    raise DataError(f"agent {agent.name}: sequence '{key}' has no frames {sorted(wanted)[:5]}")
 
 
 def load_scene(url: Union[str, Path], conf: float, align_to_gt: bool = False,

@@ -17,7 +17,7 @@ from gtsam_mamd.export import EXPORT_JSON, FORMATS
 from gtsam_mamd.export.depth import CONF_UNIT, DEPTH_JSON, DEPTH_UNIT
 from gtsam_mamd.export.nerfstudio import TRANSFORMS_JSON
 from gtsam_mamd.export.run import export_run
-from gtsam_mamd.export.scene import KEYFRAME_SCALES, TRANSFORMS
+from gtsam_mamd.export.scene import KEYFRAME_SCALES, TRANSFORMS, sequence_images
 from gtsam_mamd.submap.reader import read_submap
 
 STRIDE = 3
@@ -225,3 +225,19 @@ def test_writes_are_atomic_and_errors_name_the_run(submap, tmp_path, capsys, mon
     assert main(["export", str(tmp_path / "nothing"), "--format", "tum", "--out", str(tmp_path / "x")]) == 2
     assert "run folder not found" in capsys.readouterr().err
     assert main(["export", str(submap), "--format", "ply", "--out", str(tmp_path / "x"), "--stride", "0"]) == 2
+
+
+def test_frames_registers_every_posed_frame(submap, synth_root, tmp_path):
+    pycolmap = pytest.importorskip("pycolmap", reason="pycolmap is not installed (pip install 'gtsam-mamd[test]')")
+    res = export_run(submap, "colmap", tmp_path / "colmap", stride=8, frames=True, data_root=synth_root)
+    agent = res.scene.agents[0]
+    indices, _, poses = agent.frame_poses()
+    rec = pycolmap.Reconstruction(f"{res.out}/sparse/0")
+    assert rec.num_reg_images() == len(indices) > agent.data.num_keyframes
+    # a frame's image re-read from the sequence is the agent's own: the keyframes' agree exactly
+    again = dict(sequence_images(agent, agent.data.frame_index[:3], synth_root))
+    for r in range(3):
+        np.testing.assert_array_equal(again[int(agent.data.frame_index[r])], agent.data.rgb[r])
+    ns = export_run(submap, "nerfstudio", tmp_path / "ns", stride=8, frames=True, data_root=synth_root)
+    frames = json.loads(open(f"{ns.out}/{TRANSFORMS_JSON}").read())["frames"]
+    assert len(frames) == len(indices) and not any("depth_file_path" in f for f in frames)

@@ -33,7 +33,7 @@ TRANSFORMS = "transforms.json"
 KEYFRAME_SCALES = "keyframe_scales"
 
 
-@dataclass
+@dataclass(eq=False)
 class AgentScene:
     """One agent's part of the scene.
 

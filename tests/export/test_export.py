@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -65,7 +66,7 @@ def test_colmap_model_reads_back_and_reprojects(exports, submap, model):
         np.testing.assert_allclose(img.cam_from_world().inverse().matrix(), np.c_[R, t], atol=1e-6)
         assert (res.scene.agents[0].camera.width, res.scene.agents[0].camera.height) == (
             rec.cameras[img.camera_id].width, rec.cameras[img.camera_id].height)
-    assert all((f"{res.out}/images/{img.name}") for img in rec.images.values())
+    assert all(Path(f"{res.out}/images/{img.name}").is_file() for img in rec.images.values())
 
 
 def test_nerfstudio_convention(exports, submap):

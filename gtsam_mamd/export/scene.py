@@ -250,8 +250,7 @@ def load_scene(url: Union[str, Path], conf: float, align_to_gt: bool = False,
         if store.exists(TRANSFORMS):
             doc = json.loads(store.read_bytes(TRANSFORMS))
             scales = {n: a.get(KEYFRAME_SCALES) for n, a in (doc.get("agents") or {}).items()}
-        components = (run.report or {}).get("components") or [list(run.agents)]
-        reference = set(components[0]) if components else set(run.agents)
+        reference = set(((run.report or {}).get("components") or [list(run.agents)])[0])
         for name, entry in _report_urls(run).items():
             if name not in run.agents:
                 continue

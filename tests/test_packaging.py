@@ -73,6 +73,11 @@ def test_wheel_installs_and_runs_outside_the_repository(tmp_path):
     (site / "test_env.pth").write_text(sysconfig.get_path("purelib") + "\n")
     _run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "--no-index", str(wheel)],
          tmp_path, env, 120)
+    packaged = {p.relative_to(site).as_posix() for p in site.rglob("*") if p.suffix in (".py", ".yaml")}
+    for pkg in ("gtsam_mamd", "factors", "retrieval"):  # every module of the checkout is in the wheel
+        missing = {p.relative_to(REPO_ROOT).as_posix() for p in (REPO_ROOT / pkg).rglob("*.py")} - packaged
+        assert not missing, f"not in the wheel: {sorted(missing)}"
+    assert {f"gtsam_mamd/configs/{p.name}" for p in (REPO_ROOT / "configs").glob("*.yaml")} <= packaged
     work = tmp_path / "work"
     work.mkdir()
     where = _run([str(py), "-c", "import gtsam_mamd; print(gtsam_mamd.__file__); print(gtsam_mamd.CONFIG_DIR)"],

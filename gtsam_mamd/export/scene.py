@@ -9,7 +9,6 @@ conventions.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,20 +17,15 @@ from typing import Iterable, Iterator, Optional, Union
 import numpy as np
 
 from factors import sim3
-from gtsam_mamd.config import Config, DatasetConfig
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.preprocess import network_frames
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.errors import DataError
-from gtsam_mamd.eval.run_eval import Run, ground_truths, keyframe_alignment, open_run
-from gtsam_mamd.submap.format import SubmapData
+from gtsam_mamd.eval.run_eval import ground_truths, keyframe_alignment
+from gtsam_mamd.server.format import KEYFRAME_SCALES, TRANSFORMS, Run, open_run
+from gtsam_mamd.submap.format import Manifest, SubmapData
 from gtsam_mamd.submap.reader import read_submap
 from gtsam_mamd.submap.store import Store
-
-#: The fused folder's per-agent Sim(3) file and the key of the keyframes' fused scales in it.
-TRANSFORMS = "transforms.json"
-KEYFRAME_SCALES = "keyframe_scales"
-
 
 @dataclass(eq=False)
 class AgentScene:
@@ -46,7 +40,8 @@ class AgentScene:
         data: the agent's submap (keyframe arrays: ``X`` (K, H, W, 3) canonical points in the
             camera frame, ``C`` (K, H, W) confidence, ``rgb`` (K, H, W, 3) uint8).
         T_wc: (K, 4, 4) keyframe poses in the scene's frame.
-        metric: the agent's units are metres (a metric prior, scale fixed, or aligned to GT).
+        metric: the agent's units are metres (its poses were solved with the scale fixed, as with
+            a metric prior, or the scene is aligned to the ground truth).
     """
 
     name: str
@@ -162,23 +157,16 @@ def ray_deviation(camera: Camera, X: np.ndarray, C: np.ndarray, conf: float) -> 
 
 
 def _camera(data: SubmapData, conf: float) -> tuple[Camera, str]:
-    m = data.manifest
+    m: Manifest = data.manifest
     H, W = data.X.shape[1:3]
-    if m.get("use_calib") and isinstance(m.get("camera"), dict):
-        cam = Camera.from_dict(m["camera"])
-        if (cam.width, cam.height) == (W, H) and not cam.distorted:
-            return cam, "calibration"
+    if m.use_calib and m.camera is not None and (m.camera.width, m.camera.height) == (W, H) and not m.camera.distorted:
+        return m.camera, "calibration"
     return fit_camera(data.X, data.C, conf), "fitted to the pointmaps"
-
-
-def _metric(manifest: dict) -> bool:
-    fix = (manifest.get("config") or {}).get("fix_scale")
-    return bool((manifest.get("prior") or {}).get("metric")) if fix is None else bool(fix)
 
 
 def _agent(name: str, data: SubmapData, T_wc: np.ndarray, conf: float) -> AgentScene:
     cam, how = _camera(data, conf)
-    return AgentScene(name, cam, how, ray_deviation(cam, data.X, data.C, conf), data, T_wc, _metric(data.manifest))
+    return AgentScene(name, cam, how, ray_deviation(cam, data.X, data.C, conf), data, T_wc, data.manifest.fix_scale)
 
 
 def _fused_keyframes(store: Store, run: Run, name: str, data: SubmapData, scales: dict) -> np.ndarray:
@@ -204,17 +192,14 @@ def sequence_images(agent: AgentScene, indices: Iterable[int],
     Raises:
         DataError: the sequence cannot be opened, or lacks one of the frames.
     """
-    m = agent.data.manifest
-    seq = m.get("sequence") if isinstance(m.get("sequence"), dict) else {}
-    key = seq.get("name") if seq.get("registered") else seq.get("path")
+    m: Manifest = agent.data.manifest
+    seq = m.sequence
+    key = None if seq is None else (seq.name if seq.registered else seq.path)
     if not key:
         raise DataError(f"agent {agent.name}: its manifest names no sequence to take the frames' images from")
-    ds = (m.get("config") or {}).get("dataset") or {}
-    names = {f.name for f in dataclasses.fields(DatasetConfig)}
-    cfg = Config(use_calib=bool(m.get("use_calib")), dataset=DatasetConfig(**{k: v for k, v in ds.items() if k in names}))
-    sequence = open_sequence(resolve_sequence(key, data_root=data_root, fmt=seq.get("format")), cfg.dataset)
+    sequence = open_sequence(resolve_sequence(key, data_root=data_root, fmt=seq.format), m.config.dataset)
     wanted = set(int(i) for i in indices)
-    for frame, _ in network_frames(sequence, cfg):
+    for frame, _ in network_frames(sequence, m.config):
         if frame.index in wanted:
             wanted.discard(frame.index)
             yield frame.index, frame.rgb

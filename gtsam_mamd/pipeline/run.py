@@ -67,12 +67,11 @@ def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOp
 
     ``log`` is called with the server's summary as soon as the fusion ends, then with the table.
     """
-    from gtsam_mamd.config import load_config
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
 
-    cfg = load_config(options.config, options.overrides, calib=options.calib)
-    prior = make_prior(options.prior, checkpoint=options.checkpoint, device=options.device, seed=options.seed)
+    cfg = options.load_config()
+    prior = make_prior(cfg)
     fused = Store(out).child("fused").url
     published = [o.out for o in outcomes if Store(o.out).exists(MANIFEST)]
     if not published:

@@ -18,7 +18,8 @@ from gtsam_mamd.export import EXPORT_JSON, FORMATS
 from gtsam_mamd.export.depth import CONF_UNIT, DEPTH_JSON, DEPTH_UNIT
 from gtsam_mamd.export.nerfstudio import TRANSFORMS_JSON
 from gtsam_mamd.export.run import export_run
-from gtsam_mamd.export.scene import KEYFRAME_SCALES, TRANSFORMS, sequence_images
+from gtsam_mamd.server.format import KEYFRAME_SCALES, TRANSFORMS
+from gtsam_mamd.export.scene import sequence_images
 from gtsam_mamd.submap.reader import read_submap
 
 STRIDE = 3
@@ -146,10 +147,10 @@ def test_every_export_says_the_run_is_scale_ambiguous(exports):
 
 def test_fitted_camera_matches_the_sequence(exports, submap):
     """The simulated prior's pointmaps come from the true camera: the fit recovers it."""
-    true = read_submap(submap).manifest["camera"]
+    true = read_submap(submap).manifest.camera
     cam = exports["colmap"].scene.agents[0]
     for key in ("fx", "fy", "cx", "cy"):
-        assert abs(getattr(cam.camera, key) - true[key]) < 0.01 * true["fx"], (key, cam.camera, true)
+        assert abs(getattr(cam.camera, key) - getattr(true, key)) < 0.01 * true.fx, (key, cam.camera, true)
     assert cam.ray_deviation["median_px"] < 0.25
 
 

@@ -21,6 +21,7 @@ from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.frontend.pose import gauss_newton_step, ray_residual_fn, solve_pose
+from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.frontend.tracking import FrameTracker
 from gtsam_mamd.prior.simulated import SimulatedPrior
 from tests.frontend.synth_frames import frame, rotation_error
@@ -109,7 +110,7 @@ def _keyframe_and_tracker():
     f_k = frame(0)
     X, C = prior.mono(f_k)
     kf = Keyframe(0, f_k, np.eye(4), CanonicalPointmap.first(X, C))
-    return kf, FrameTracker(prior, cfg.tracking, cfg.matching, cfg.use_calib)
+    return kf, FrameTracker(prior, cfg.tracking, cfg.matching, ResidualModel(cfg.use_calib))
 
 
 def test_tracker_keeps_tracking_with_an_indefinite_system(monkeypatch):

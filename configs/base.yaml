@@ -1,4 +1,5 @@
-# MASt3R-SLAM defaults (spec §14), uncalibrated mode. Mirrors gtsam_mamd.config.Config.
+# MASt3R-SLAM's defaults (its config/base.yaml; deviations in docs/fidelity.md), uncalibrated mode.
+# Mirrors gtsam_mamd.config.Config.
 use_calib: false
 # SE(3) tracking and unit-scale keyframes; null: when the prior is metric (rgbd)
 fix_scale: null
@@ -7,6 +8,8 @@ fix_scale: null
 prior:
   name: mast3r
   checkpoint: null  # null: $MAST3R_CHECKPOINT
+  # MASt3R's retrieval model for retrieval.method asmk; null: $MAST3R_RETRIEVAL_CHECKPOINT, else none
+  retrieval_checkpoint: null
   device: null  # null: cuda if available, else cpu
   precision: auto  # MASt3R autocast: auto (fp16 on CUDA, fp32 on CPU), fp32, fp16, bf16
   retrieval_tokens: 300
@@ -57,8 +60,8 @@ dataset:
   subsample: 1
   max_frames: null
   img_size: 512
-  img_downsample: 1
   center_principle_point: true
+  square_ok: null  # square images: true keeps them square, false crops to 4:3; null: the sequence's (Aria square)
 
 matching:
   max_iter: 10
@@ -75,6 +78,7 @@ tracking:
   Q_conf: 1.5
   rel_error: 1.0e-3
   delta_norm: 1.0e-3
+  stop_cost: irls  # irls (MASt3R-SLAM's 1/2 sum w r^2) | robust (sum rho(r))
   huber: 1.345
   match_frac_thresh: 0.333
   sigma_ray: 0.003
@@ -84,6 +88,7 @@ tracking:
   pixel_border: -10
   depth_eps: 1.0e-6
   filtering_mode: weighted_pointmap
+  filtering_score: median  # median | mean (best_score mode only)
   reassoc_iters: 4
 
 local_opt:
@@ -97,17 +102,24 @@ local_opt:
   sigma_pixel: 1.0
   sigma_depth: 10.0
   huber: 1.345
-  delta_norm: 1.0e-8
+  solver: lm  # lm (GTSAM's Levenberg-Marquardt) | gn (undamped Gauss-Newton, MASt3R-SLAM)
+  delta_norm: 1.0e-8  # stop once a step's norm is below this (both solvers)
   pixel_border: -10
   depth_eps: 1.0e-6
   pixel_stride: 1
 
 retrieval:
   k: 3
-  # minimum selective-kernel score in [0, 1] (retrieval/scoring.py); null: the prior's own
+  # minimum score on the method's scale; null: the method's default. asmk: 5e-3 (MASt3R-SLAM's).
+  # trainingfree-fallback: selective-kernel score in [0, 1] (retrieval/scoring.py), the prior's own
   # (PointmapPrior.retrieval_min_score: 0.1 for encoder tokens, 0.2 for the rgbd prior's RootSIFT,
-  # from bench/retrieval.py). MASt3R-SLAM's ASMK threshold 5e-3 would admit every keyframe here.
+  # from bench/retrieval.py); ASMK's 5e-3 would admit every keyframe there.
   min_thresh: null
+  # asmk | trainingfree-fallback; null: asmk when a retrieval checkpoint is given
+  # (--retrieval-checkpoint or $MAST3R_RETRIEVAL_CHECKPOINT), else trainingfree-fallback
+  method: null
+  # true: the predecessor never takes one of the k retrieval slots (the old rule)
+  exclude_predecessor: false
   # every retrieval.KeyframeIndex (agents and server)
   index:
     proj_dim: 128
@@ -129,6 +141,8 @@ server:
   min_match_frac: 0.1
   use_agent_edges: true
   batch: 8
+  edge_workers: 1  # processes decoding + matching candidates (1: serial, 0: one per core)
+  edge_ray: null  # Ray address for the edge tasks instead (auto, local)
   align_points: 300
   align_inlier_rel: 0.05
   align_iterations: 300
@@ -140,3 +154,6 @@ server:
   map_conf: 1.5
   map_stride: 1
   color_by_agent: false
+
+kernels:
+  backend: auto  # auto: compiled CPU kernels (numba, the `fast` extra) when installed; torch: always torch

@@ -21,12 +21,15 @@ import yaml
 
 from gtsam_mamd import CONFIG_DIR
 from gtsam_mamd.errors import ConfigError
+from gtsam_mamd.kernels import set_backend
 
 #: The pointmap priors of :mod:`gtsam_mamd.prior` (``prior.name``).
 PriorName = Literal["mast3r", "rgbd", "simulated"]
-#: MASt3R's autocast precisions (``prior.precision``; ``auto``: fp16 on CUDA, fp32 on the CPU).
-Precision = Literal["auto", "fp32", "fp16", "bf16"]
-#: How a keyframe's canonical pointmap fuses new observations (``tracking.filtering_mode``, spec §5).
+#: MASt3R's encoder/decoder precisions (``prior.precision``; ``auto``: float32 with TF32 matmuls on CUDA
+#: as MASt3R-SLAM, float32 on the CPU; ``fp16``/``bf16`` autocast), see docs/fidelity.md.
+Precision = Literal["auto", "tf32", "fp32", "fp16", "bf16"]
+#: How a keyframe's canonical pointmap fuses new observations (``tracking.filtering_mode``, MASt3R-SLAM's
+#: ``Frame.update_pointmap``).
 FilteringMode = Literal["weighted_pointmap", "weighted_spherical", "best_score", "first", "recent", "indep_conf"]
 #: The keyframe retrieval of :mod:`retrieval` that every agent and the server use.
 RETRIEVAL_METHOD = "trainingfree-fallback"
@@ -36,18 +39,20 @@ FAR_DEPTH = 10.0
 
 @dataclass
 class DatasetConfig:
-    """Input handling (spec §1)."""
+    """Input handling (MASt3R-SLAM's ``dataset`` section; docs/fidelity.md)."""
 
     subsample: int = 1
     max_frames: Optional[int] = None
     img_size: int = 512
-    img_downsample: int = 1
     center_principle_point: bool = True
+    #: Square images to the network square (True) or cropped to 4:3 as MASt3R-SLAM's code (False);
+    #: None: the sequence's default (square for Aria, as the paper runs it).
+    square_ok: Optional[bool] = None
 
 
 @dataclass
 class MatchingConfig:
-    """Iterative projective matching (spec §3)."""
+    """Iterative projective matching (MASt3R-SLAM's ``matching`` section)."""
 
     max_iter: int = 10
     lambda_init: float = 1e-8
@@ -59,7 +64,7 @@ class MatchingConfig:
 
 @dataclass
 class TrackingConfig:
-    """Frame-to-keyframe tracking, fusion and keyframe selection (spec §4-§6)."""
+    """Frame-to-keyframe tracking, fusion and keyframe selection (MASt3R-SLAM's ``tracking`` section)."""
 
     min_match_frac: float = 0.05
     max_iters: int = 50
@@ -67,6 +72,8 @@ class TrackingConfig:
     Q_conf: float = 1.5
     rel_error: float = 1e-3
     delta_norm: float = 1e-3
+    #: Cost of the relative-cost stop: ``irls`` (1/2 sum w r^2, MASt3R-SLAM) or ``robust`` (sum rho(r)).
+    stop_cost: str = "irls"
     huber: float = 1.345
     match_frac_thresh: float = 0.333
     sigma_ray: float = 0.003
@@ -76,13 +83,15 @@ class TrackingConfig:
     pixel_border: float = -10.0
     depth_eps: float = 1e-6
     filtering_mode: FilteringMode = "weighted_pointmap"
+    #: ``best_score``'s score of a pointmap: ``median`` or ``mean`` of its confidences.
+    filtering_score: str = "median"
     #: Re-matching rounds for priors whose cross-view prediction depends on the pose guess (rgbd).
     reassoc_iters: int = 4
 
 
 @dataclass
 class LocalOptConfig:
-    """The agent's keyframe graph (spec §7-§8)."""
+    """The agent's keyframe graph (MASt3R-SLAM's ``local_opt`` section; docs/fidelity.md)."""
 
     pin: int = 1
     C_conf: float = 0.0
@@ -94,6 +103,9 @@ class LocalOptConfig:
     sigma_pixel: float = 1.0
     sigma_depth: float = 10.0
     huber: float = 1.345
+    #: ``lm`` (GTSAM's Levenberg-Marquardt) or ``gn`` (undamped Gauss-Newton, MASt3R-SLAM).
+    solver: str = "lm"
+    #: A solve stops once a step's norm (all free poses' tangents stacked) is below this.
     delta_norm: float = 1e-8
     pixel_border: float = -10.0
     depth_eps: float = 1e-6
@@ -119,21 +131,25 @@ class RetrievalIndexConfig:
 
 @dataclass
 class RetrievalConfig:
-    """Keyframe retrieval for loop edges and relocalisation (spec §7.1-§7.2)."""
+    """Keyframe retrieval for loop edges and relocalisation (MASt3R-SLAM's ``retrieval`` section)."""
 
     k: int = 3
+    #: Score threshold on the method's scale; None: the method's default (ASMK: 5e-3, as MASt3R-SLAM;
+    #: the fallback: the prior's ``PointmapPrior.retrieval_min_score``).
     min_thresh: Optional[float] = None
     index: RetrievalIndexConfig = field(default_factory=RetrievalIndexConfig)
-
-    @property
-    def method(self) -> str:
-        """The retrieval method, recorded in every manifest and checked by the server."""
-        return RETRIEVAL_METHOD
+    #: ``asmk`` (MASt3R's retrieval head and codebook, spec §7.1) or ``trainingfree-fallback`` (raw
+    #: descriptors, gtsam_mamd/prior/retrieval_method.py); None: asmk when a retrieval checkpoint is given.
+    #: Recorded in every manifest; the server refuses submaps of another method.
+    method: Optional[str] = None
+    #: Keep the predecessor out of the k retrieval slots (every keyframe then gets up to k loop
+    #: candidates); False: the predecessor takes a slot when retrieved, as MASt3R-SLAM (spec §7.2-§7.3).
+    exclude_predecessor: bool = False
 
 
 @dataclass
 class RelocConfig:
-    """Relocalisation after tracking loss (spec §6.2)."""
+    """Relocalisation after tracking loss (MASt3R-SLAM's ``reloc`` section)."""
 
     min_match_frac: float = 0.3
     strict: bool = True
@@ -158,6 +174,11 @@ class ServerConfig:
     use_agent_edges: bool = True
     #: Pairs decoded and matched per prior call.
     batch: int = 8
+    #: Processes that decode and match the candidates in parallel (1: serially, 0: one per core);
+    #: each gets cores / edge_workers torch threads.
+    edge_workers: int = 1
+    #: Ray cluster address for the edge tasks instead of local processes (``auto``, ``local``), or null.
+    edge_ray: Optional[str] = None
     #: Matched points sampled per inter-agent edge for the Sim(3) alignment.
     align_points: int = 300
     #: RANSAC inlier distance, as a fraction of the median depth of the matched points.
@@ -331,6 +352,9 @@ class PriorConfig:
     name: PriorName = "mast3r"
     #: MASt3R checkpoint (``.pth`` or Hugging Face folder); None: ``$MAST3R_CHECKPOINT``.
     checkpoint: Optional[str] = None
+    #: MASt3R's retrieval model (``..._retrieval_trainingfree.pth``, its codebook beside it) for the
+    #: ``asmk`` retrieval; None: ``$MAST3R_RETRIEVAL_CHECKPOINT``, else none (``trainingfree-fallback``).
+    retrieval_checkpoint: Optional[str] = None
     #: torch device; None: CUDA when available, else the CPU.
     device: Optional[str] = None
     #: MASt3R's encoder/decoder autocast precision.
@@ -343,6 +367,15 @@ class PriorConfig:
     seed: int = 0
     rgbd: RGBDConfig = field(default_factory=RGBDConfig)
     simulated: SimulatedNoise = field(default_factory=SimulatedNoise)
+
+
+@dataclass
+class KernelsConfig:
+    """Which implementation runs the dense loops (matching, refinement, tracking IRLS)."""
+
+    #: ``auto``: the compiled CPU kernels (numba, the ``fast`` extra) on CPU tensors when numba
+    #: is installed, torch otherwise; ``torch``: always the torch reference.
+    backend: str = "auto"
 
 
 @dataclass
@@ -361,6 +394,7 @@ class Config:
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     reloc: RelocConfig = field(default_factory=RelocConfig)
     server: ServerConfig = field(default_factory=ServerConfig)
+    kernels: KernelsConfig = field(default_factory=KernelsConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -489,10 +523,11 @@ def apply_overrides(cfg: Any, overrides: Iterable[str]) -> Any:
 
 
 def prior_overrides(name: Optional[str] = None, checkpoint: Optional[str] = None, device: Optional[str] = None,
-                    seed: Optional[int] = None) -> tuple[str, ...]:
+                    seed: Optional[int] = None, retrieval_checkpoint: Optional[str] = None) -> tuple[str, ...]:
     """The ``prior`` settings given (not None) as overrides, e.g. ``("prior.name=\"rgbd\"",)``
-    (the ``--prior``, ``--checkpoint``, ``--device`` and ``--seed`` flags)."""
-    given = {"name": name, "checkpoint": checkpoint, "device": device, "seed": seed}
+    (the ``--prior``, ``--checkpoint``, ``--device``, ``--seed`` and ``--retrieval-checkpoint`` flags)."""
+    given = {"name": name, "checkpoint": checkpoint, "device": device, "seed": seed,
+             "retrieval_checkpoint": retrieval_checkpoint}
     return tuple(f"prior.{key}={json.dumps(value)}" for key, value in given.items() if value is not None)
 
 
@@ -512,4 +547,6 @@ def load_config(path: Optional[Union[str, Path]] = None, overrides: Iterable[str
         cfg = _apply(cfg, data, str(file))
     if calib:
         cfg.use_calib = True
-    return apply_overrides(cfg, overrides)
+    cfg = apply_overrides(cfg, overrides)
+    set_backend(cfg.kernels.backend)  # validates the name; the dense loops read it per call
+    return cfg

@@ -58,7 +58,7 @@ class LoopStatus(StrEnum):
 
 
 class ResidualKind(StrEnum):
-    """How dense matches become residuals (spec §4.1)."""
+    """How dense matches become residuals (MASt3R-SLAM's ``tracker.py``; docs/fidelity.md)."""
 
     #: uncalibrated: ray direction + distance of points in camera frames
     RAY_DIST = "ray_dist"

@@ -89,7 +89,7 @@ def build_manifest(slam: AgentSLAM, spec: SequenceSpec, sequence_len: int, prior
         agent=AgentInfo(slam.agent_id, spec.name),
         sequence=SequenceInfo(spec.name, spec.format, str(spec.path), spec.registered, sequence_len),
         prior=PriorInfo(prior.name, caps.simulated, caps.metric, caps.descriptors, caps.needs_pose_guess),
-        use_calib=slam.residual.calibrated, fix_scale=slam.residual.fix_scale, retrieval_method=cfg.retrieval.method,
+        use_calib=slam.residual.calibrated, fix_scale=slam.residual.fix_scale, retrieval_method=slam.retrieval.method,
         init_from_gt=bool(init_from_gt), camera=camera_net, camera_original=camera_orig,
         config=dataclasses.replace(cfg, prior=dataclasses.replace(cfg.prior, name=prior.name)),
         software={"gtsam_mamd": __version__, "gtsam": getattr(gtsam, "__version__", "4.3"),

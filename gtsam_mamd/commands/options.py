@@ -19,6 +19,11 @@ def add_run_options(p: argparse.ArgumentParser,
     p.add_argument("--checkpoint", default=None, metavar="PATH",
                    help="MASt3R checkpoint MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth "
                         "(default: prior.checkpoint, else $MAST3R_CHECKPOINT)")
+    p.add_argument("--retrieval-checkpoint", default=None, metavar="PATH",
+                   help="MASt3R's retrieval model MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric_retrieval_"
+                        "trainingfree.pth, its _codebook.pkl beside it: ASMK retrieval as in the paper "
+                        "(default: prior.retrieval_checkpoint, else $MAST3R_RETRIEVAL_CHECKPOINT; without "
+                        "either, retrieval.method trainingfree-fallback)")
     p.add_argument("--config", default=None, metavar="FILE", help="run configuration YAML (default: configs/base.yaml)")
     p.add_argument("--calib", action="store_true", help="calibrated mode (configs/calib.yaml unless --config)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
@@ -33,7 +38,8 @@ def run_overrides(args: argparse.Namespace) -> tuple[str, ...]:
     """``--set`` overrides, then the prior flags that were given."""
     from gtsam_mamd.config import prior_overrides
 
-    return tuple(args.overrides) + prior_overrides(args.prior, args.checkpoint, args.device, args.seed)
+    return tuple(args.overrides) + prior_overrides(args.prior, args.checkpoint, args.device, args.seed,
+                                                   args.retrieval_checkpoint)
 
 
 def run_config(args: argparse.Namespace):

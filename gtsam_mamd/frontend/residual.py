@@ -1,7 +1,7 @@
 """The residual model of a run, resolved once from the configuration and the prior.
 
-Dense matches become residuals in one of two ways (spec §4.1, §8.1), and poses live in one of two
-groups:
+Dense matches become residuals in one of two ways (MASt3R-SLAM's ``tracker.py`` and
+``global_opt.py``), and poses live in one of two groups:
 
 - uncalibrated: ray + distance (:attr:`ResidualKind.RAY_DIST`) of the pointmaps as predicted;
 - calibrated (``use_calib``): pixel + log-depth (:attr:`ResidualKind.PIXEL_LOGDEPTH`), the points

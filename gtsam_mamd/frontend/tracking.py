@@ -1,4 +1,4 @@
-"""Frame-to-keyframe tracking (spec §4): prior pair, projective matching, IRLS Sim(3), fusion.
+"""Frame-to-keyframe tracking (MASt3R-SLAM's ``tracker.py``): prior pair, projective matching, IRLS Sim(3), fusion.
 
 One call of :meth:`FrameTracker.track` processes frame f against the current keyframe k:
 
@@ -128,7 +128,8 @@ class FrameTracker:
                 sqrt_q = torch.where(valid_opt, torch.sqrt(q), torch.zeros_like(q))
                 residual = self._residual(frame, keyframe, X_ff[idx], sqrt_q)
                 sol = solve_pose(residual, T_start, cfg.huber, cfg.max_iters, cfg.rel_error, cfg.delta_norm,
-                                 dtype=X_ff.dtype, device=X_ff.device, fix_scale=self.model.fix_scale)
+                                 dtype=X_ff.dtype, device=X_ff.device, fix_scale=self.model.fix_scale,
+                                 stop_cost=cfg.stop_cost)
             if not sol.ok:
                 return TrackResult(False, sol.reason, keyframe.T_wc @ T_kf, T_kf, match_frac, idx_f2k=idx)
             T_new = sol.T if pred.T_ij is None or _near(sol.T, T_start) else T_start
@@ -140,7 +141,7 @@ class FrameTracker:
                 break
         with self.timer.stage("fusion"):
             T_t = torch.as_tensor(T_kf, dtype=pred.X_ji.dtype, device=pred.X_ji.device)
-            keyframe.pointmap.update(sim3.act(T_t, pred.X_ji), pred.C_ji, cfg.filtering_mode)
+            keyframe.pointmap.update(sim3.act(T_t, pred.X_ji), pred.C_ji, cfg.filtering_mode, cfg.filtering_score)
         match_frac_k, unique_frac = keyframe_fractions(valid_kf, idx, valid_match, H * W)
         new_kf = is_new_keyframe(match_frac_k, unique_frac, cfg.match_frac_thresh)
         return TrackResult(True, "", keyframe.T_wc @ T_kf, T_kf, match_frac, unique_frac, new_kf,

@@ -62,15 +62,17 @@ def agent_jobs(seqs: Sequence[str], out: str, options: RunOptions, fmt: Optional
 
 
 def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOptions, shared_origin: bool = False,
-                      evaluate: bool = True, log: Optional[Callable[[str], None]] = None) -> dict:
-    """The server step and the evaluation on the submaps the agents published (any that exist).
-
-    ``log`` is called with the server's summary as soon as the fusion ends, then with the table.
-    """
+                      evaluate: bool = True, edge_ray: Optional[str] = None,
+                      log: Optional[Callable[[str], None]] = None) -> dict:
+    """The server step and the evaluation on the submaps the agents published (any that exist);
+    ``edge_ray``: a Ray address for the edge tasks (``server.edge_ray``). ``log`` is called with the
+    server's summary as soon as the fusion ends, then with the table."""
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
 
     cfg = options.load_config()
+    if edge_ray is not None:
+        cfg.server.edge_ray = edge_ray
     prior = make_prior(cfg)
     fused = Store(out).child("fused").url
     published = [o.out for o in outcomes if Store(o.out).exists(MANIFEST)]
@@ -116,7 +118,7 @@ def run_pipeline(seqs: Sequence[str], out: str, options: RunOptions, workers: Op
         agents_s = time.perf_counter() - t0
         for line in _failures(outcomes) if log is not None else ():
             log(line)
-        server = fuse_and_evaluate(outcomes, out, options, shared_origin, evaluate, log)
+        server = fuse_and_evaluate(outcomes, out, options, shared_origin, evaluate, log=log)
     else:
         from gtsam_mamd.pipeline.ray_backend import run_ray
 
@@ -144,4 +146,5 @@ class _FuseStep:
     evaluate: bool
 
     def __call__(self, outcomes: list[AgentOutcome]) -> dict:
-        return fuse_and_evaluate(outcomes, self.out, self.options, self.shared_origin, self.evaluate)
+        # on a Ray worker: the edges become tasks of the same cluster
+        return fuse_and_evaluate(outcomes, self.out, self.options, self.shared_origin, self.evaluate, edge_ray="auto")

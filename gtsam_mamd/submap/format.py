@@ -40,10 +40,12 @@ from dataclasses import dataclass, field
 from typing import Any, Optional, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
+import torch
 
 from gtsam_mamd.config import RETRIEVAL_METHOD, Config
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.errors import MamdError, SubmapError
+from gtsam_mamd.frontend.geometry import constrain_to_rays
 from gtsam_mamd.kinds import STATUS_CODES, STATUS_NAMES
 
 FORMAT_NAME = "gtsam-mamd-submap"
@@ -262,6 +264,23 @@ class SubmapData:
     @property
     def num_keyframes(self) -> int:
         return int(len(self.kf_id))
+
+    @property
+    def calibrated(self) -> bool:
+        """The run was calibrated (the manifest's ``use_calib``)."""
+        return bool(self.manifest.use_calib)
+
+    def points(self, r: int) -> np.ndarray:
+        """Keyframe row ``r``'s canonical points (H, W, 3) float64 in its camera.
+
+        Calibrated runs give the points on their pixels' rays (z kept; the points the keyframe graph
+        optimised), as MASt3R-SLAM's ``save_reconstruction`` exports them (``mast3r_slam/evaluate.py``).
+        """
+        X = self.X[r].astype(np.float64)
+        if not self.calibrated:
+            return X
+        K = self.manifest.camera.K
+        return constrain_to_rays(torch.from_numpy(X), torch.as_tensor(K, dtype=torch.float64)).numpy()
 
     def keyframe_arrays(self) -> dict[str, np.ndarray]:
         return {"kf_id": self.kf_id, "frame_index": self.frame_index, "timestamp": self.timestamp,

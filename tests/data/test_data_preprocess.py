@@ -1,4 +1,5 @@
-"""Preprocessing to the network resolution against MASt3R's rules (spec §1.2-§1.3, model spec §2)."""
+"""Preprocessing to the network resolution against MASt3R's rules (MASt3R-SLAM's ``resize_img`` and
+``Intrinsics``)."""
 
 from __future__ import annotations
 
@@ -49,6 +50,15 @@ def test_worked_sizes(size):
     assert (tf.resized_size, tf.network_size) == WORKED[size]
     w, h = tf.network_size
     assert w % 16 == 0 and h % 16 == 0
+
+
+@pytest.mark.parametrize("img_size", [512, 160])
+def test_square_ok_keeps_square_images_square(img_size):
+    tf = plan_transform(512, 512, img_size=img_size, square_ok=True)
+    assert tf.network_size == (img_size, img_size) and tf.half_crop == (0.0, 0.0)
+    assert plan_transform(640, 480, square_ok=True).network_size == (512, 384)  # only square images change
+    out, _ = preprocess(frame_of(512, 512), DatasetConfig(img_size=img_size), square_ok=True)
+    assert out.rgb.shape == (img_size, img_size, 3)
 
 
 @pytest.mark.parametrize("size,expected", [((640, 480), (160, 112)), ((752, 480), (160, 96)),

@@ -16,6 +16,7 @@ import torch
 import gtsam_mamd.frontend.pose as pose
 from factors import sim3
 from factors.kernels import normal_equations, ray_dist_residual
+from gtsam_mamd import kernels
 from gtsam_mamd.config import load_config
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
@@ -86,11 +87,18 @@ def test_gauss_newton_step_damps_an_indefinite_system():
     assert gauss_newton_step(np.zeros((8, 8)), 7, damping=1.0) is None, "no information gives no step"
 
 
+def _make_indefinite(monkeypatch) -> None:
+    """Make every torch normal-equation system indefinite, and run the torch path (the compiled
+    kernels of ``kernels.backend: auto`` do not call ``normal_equations``)."""
+    monkeypatch.setattr(pose, "normal_equations", _indefinite(normal_equations))
+    monkeypatch.setattr(kernels, "use_compiled", lambda *tensors: False)
+
+
 def test_solve_pose_converges_through_indefinite_systems(monkeypatch):
     """Every iteration's Hessian indefinite: the damped solve still recovers the pose."""
     X_k, X_f, T_true = _random_problem()
     residual = ray_residual_fn(X_k, X_f, torch.ones(len(X_k)), 0.003, 10.0)
-    monkeypatch.setattr(pose, "normal_equations", _indefinite(normal_equations))
+    _make_indefinite(monkeypatch)
     sol = solve_pose(residual, np.eye(4), 1.345, max_iters=100)
     assert sol.ok and sol.damped > 0, (sol.ok, sol.reason, sol.damped)
     err_R, err_t = rotation_error(T_true, sol.T), float(np.linalg.norm(sol.T[:3, 3] - T_true[:3, 3]))
@@ -115,7 +123,7 @@ def _keyframe_and_tracker():
 
 def test_tracker_keeps_tracking_with_an_indefinite_system(monkeypatch):
     """A forced indefinite G is not a loss: the frame is tracked, with the damping recorded."""
-    monkeypatch.setattr(pose, "normal_equations", _indefinite(normal_equations))
+    _make_indefinite(monkeypatch)
     kf, tracker = _keyframe_and_tracker()
     f = frame(3)
     res = tracker.track(f, kf, kf.T_wc)
@@ -127,7 +135,7 @@ def test_tracker_keeps_tracking_with_an_indefinite_system(monkeypatch):
 
 def test_tracker_still_loses_a_black_frame(monkeypatch):
     """With the same forced indefiniteness, a black frame is lost for what the data says."""
-    monkeypatch.setattr(pose, "normal_equations", _indefinite(normal_equations))
+    _make_indefinite(monkeypatch)
     kf, tracker = _keyframe_and_tracker()
     f = frame(3)
     black = Frame(f.index, f.timestamp, np.zeros_like(f.rgb), f.camera, np.zeros_like(f.depth), f.T_wc_gt,

@@ -152,3 +152,18 @@ def test_a_built_model_can_be_shared(prior):
     assert shared.model is prior.model and shared.device == prior.device
     f = frame(40)
     assert torch.equal(shared.mono(f)[0], prior.mono(dataclasses.replace(f, encoding=None))[0])
+
+
+def test_precision_setting_reaches_the_model(tiny_ckpt):
+    """``prior.precision`` (tf32, the CUDA default, included) reaches MASt3R through ``make_prior``."""
+    from gtsam_mamd.config import load_config
+    from gtsam_mamd.errors import ConfigError
+    from gtsam_mamd.prior import make_prior
+
+    base = ["prior.name=mast3r", f"prior.checkpoint={tiny_ckpt}"]
+    assert make_prior(load_config(overrides=base + ["prior.precision=bf16"]), device="cpu").model.precision == "bf16"
+    tf32 = make_prior(load_config(overrides=base + ["prior.precision=tf32"]), device="cpu").model
+    assert tf32.precision == "tf32" and tf32.resolved_precision == "fp32"  # TF32 exists on CUDA only
+    assert make_prior(load_config(overrides=base), device="cpu").model.resolved_precision == "fp32"
+    with pytest.raises(ConfigError):
+        load_config(overrides=base + ["prior.precision=fp8"])

@@ -25,6 +25,7 @@ from gtsam_mamd.progress import Progress
 from gtsam_mamd.submap.format import AgentInfo, Manifest, PriorInfo, RunCounts, SequenceInfo, SubmapData
 from gtsam_mamd.submap.writer import write_submap
 from gtsam_mamd.timing import StageTimer
+from gtsam_mamd.viz.hooks import Viz
 
 #: Stages that run the network (excluded from "FPS without the network").
 NETWORK_STAGES = ("prior",)
@@ -106,7 +107,8 @@ def build_manifest(slam: AgentSLAM, spec: SequenceSpec, sequence_len: int, prior
 
 def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, cfg: Config,
               agent_id: Optional[int] = None, progress: bool = True, publish_every: int = 0,
-              on_frame: Optional[Callable[[int], None]] = None, init_from_gt: bool = False) -> AgentRun:
+              on_frame: Optional[Callable[[int], None]] = None, init_from_gt: bool = False,
+              viz: Optional[Viz] = None) -> AgentRun:
     """Run SLAM over a sequence and publish the submap at ``out`` (path or fsspec URL).
 
     Args:
@@ -120,6 +122,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         on_frame: called with each processed frame's index (tests use it to interrupt a run).
         init_from_gt: start from the ground-truth pose of the first frame instead of the identity
             (the shared-origin convention of the MAGiC-SLAM and CP-SLAM benchmarks).
+        viz: logs each frame for viewing (:mod:`gtsam_mamd.viz`, stage ``viz``); default: nothing.
     """
     seq = open_sequence(spec, cfg.dataset)
     timer = StageTimer()
@@ -146,7 +149,10 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         with timer.stage("data"):
             net, _ = next(frames)
         camera_net = net.camera
-        slam.process(net)
+        record = slam.process(net)
+        if viz is not None and viz.enabled:
+            with timer.stage("viz"):
+                viz.agent_frame(spec.name, slam, net, record)
         if bar is not None:
             bar.update(keyframes=len(slam.keyframes), lost=slam.stats.lost)
         if publish_every and len(slam.keyframes) - published_kfs >= publish_every:
@@ -156,6 +162,9 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
             on_frame(net.index)
     if bar is not None:
         bar.close()
+    if viz is not None and viz.enabled:
+        with timer.stage("viz"):
+            viz.agent_done(spec.name, slam, seq)
     manifest = publish(complete=True)
     return AgentRun(slam, manifest, str(out))
 

@@ -49,7 +49,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise CheckpointError(f"MASt3R checkpoint {checkpoint}: no such file; pass --checkpoint PATH")
         opts.overrides += prior_overrides(checkpoint=str(checkpoint))
     res = run_pipeline(args.seqs, args.out, opts, workers=args.workers, ray_address=args.ray,
-                       shared_origin=args.shared_origin, evaluate=not args.no_eval, fmt=args.format)
-    print(res.report())
+                       shared_origin=args.shared_origin, evaluate=not args.no_eval, fmt=args.format, log=print)
     print(f"run: {args.out}/run.json" + (f", recording {res.summary['recording']}" if "recording" in res.summary else ""))
     return 1 if res.fused is None else 0

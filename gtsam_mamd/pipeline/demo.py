@@ -82,9 +82,11 @@ def checks(eval_doc: dict, quick: bool) -> list[tuple[str, bool, str]]:
 
 def run_demo(out: str, quick: bool = False, prior: Optional[str] = None, checkpoint: Optional[str] = None,
              data_root: Optional[str] = None, workers: Optional[int] = None, device: Optional[str] = None,
-             log=print, viz: VizOptions = VizOptions()) -> tuple[PipelineResult, list[tuple[str, bool, str]]]:
+             log=print, viz: VizOptions = VizOptions(), report=None) -> tuple[PipelineResult, list[tuple[str, bool, str]]]:
     """Render, run, fuse and evaluate (logged for the viewer with ``viz``); returns the pipeline result and
-    the checks."""
+    the checks. ``log`` gets the demo's progress messages, ``report`` the lines of the pipeline's report as
+    they become known (see :func:`~gtsam_mamd.pipeline.run.run_pipeline`).
+    """
     name, why = choose_prior(prior, checkpoint)
     log(f"demo: prior '{name}' ({why})")
     root = Path(data_root) if data_root else find_data_root(None)[0]
@@ -94,6 +96,6 @@ def run_demo(out: str, quick: bool = False, prior: Optional[str] = None, checkpo
     cpu = (device or ("cuda" if _cuda() else "cpu")) == "cpu"
     overrides = (f"dataset.img_size={s.img_size}",) + (CPU_OVERRIDES if cpu else ())
     opts = RunOptions(overrides=overrides + prior_overrides(name, checkpoint, device), data_root=str(root), viz=viz)
-    res = run_pipeline([str(p) for p in seqs], out, opts, workers=workers, fmt="replica_multiagent")
+    res = run_pipeline([str(p) for p in seqs], out, opts, workers=workers, fmt="replica_multiagent", log=report)
     doc = json.loads(Store(res.fused).read_bytes("eval.json")) if res.fused else None
     return res, (checks(doc, quick) if doc else [("fusion", False, "no fused map")])

@@ -7,7 +7,8 @@ A fused folder (a local path or an fsspec URL)::
     map.ply                    keyframe points of the reference component; per-vertex ``agent``
                                is the agent's index in the report's ``agents``
     map_component<k>.ply       the points of each further component (own frame), if any
-    transforms.json            per-agent Sim(3) into the global frame
+    transforms.json            per-agent Sim(3) into the global frame, and ``keyframe_scales``: the
+                               Sim(3) scale of each fused keyframe (which its TUM line drops)
     report.json                written last: ``agents`` lists ``{"name", "url", ...}`` per fused
                                agent (the submap, for its manifest), ``skipped`` the submaps left
                                out (``{"url", "reason"}``), ``components`` the agent groups,
@@ -37,6 +38,8 @@ from gtsam_mamd.submap.store import Store
 
 REPORT = "report.json"
 TRANSFORMS = "transforms.json"
+#: The key of an agent's fused keyframe scales in ``transforms.json`` (keyframes/ order).
+KEYFRAME_SCALES = "keyframe_scales"
 MAP = MAP_PLY
 KEYFRAMES_DIR = "keyframes"
 TRAJECTORIES_DIR = "trajectories"

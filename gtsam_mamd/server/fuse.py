@@ -38,7 +38,7 @@ from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.prior.retrieval_method import choose
 from gtsam_mamd.server.align import Alignment, estimate_alignment
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey, load_buffer
-from gtsam_mamd.server.format import COMPONENT_PREFIX, REPORT, TRANSFORMS, component_map, keyframes_file, trajectory_file
+from gtsam_mamd.server.format import COMPONENT_PREFIX, KEYFRAME_SCALES, REPORT, TRANSFORMS, component_map, keyframes_file, trajectory_file
 from gtsam_mamd.server.loops import PairCache, Verified, build_index, propose, verify
 from gtsam_mamd.server.robust import RobustResult, robust_optimize
 from gtsam_mamd.submap.store import Store
@@ -362,7 +362,8 @@ def _transforms(buf: GlobalBuffer, alignment: Alignment, poses: dict[int, np.nda
     """transforms.json: per agent the initial, estimated and fused Sim(3) into the global frame.
 
     ``T_fused`` is the Sim(3) fit (SE(3) without ``with_scale``, metric priors) of the agent's own
-    keyframe positions onto its fused ones.
+    keyframe positions onto its fused ones; ``keyframe_scales`` the scale of each fused keyframe
+    pose, which its TUM line drops.
     """
     agents = {}
     for a in buf.agents:
@@ -373,6 +374,7 @@ def _transforms(buf: GlobalBuffer, alignment: Alignment, poses: dict[int, np.nda
         comp = alignment.component[a.index]
         agents[a.name] = {"component": comp, "frame_of": buf.agents[alignment.components[comp][0]].name,
                           "T_initial": T0.tolist(), "T_estimated": alignment.estimated[a.index].tolist(),
-                          "T_fused": T_fused.tolist(), "scale": float(sim3.scale(T_fused))}
+                          "T_fused": T_fused.tolist(), "scale": float(sim3.scale(T_fused)),
+                          KEYFRAME_SCALES: [float(sim3.scale(poses[g])) for g in a.gids]}
     return {"convention": "p_global = T p_agent (4x4 Sim(3), p = s R p + t)",
             "reference": buf.agents[0].name, "shared_origin": alignment.shared_origin, "agents": agents}

@@ -83,3 +83,5 @@ server:
   map_conf: 1.5
   map_stride: 1
   color_by_agent: false
+  max_submap_keyframes: 100000  # untrusted submaps: more keyframes are refused
+  max_payload_bytes: 2147483648  # untrusted submaps: larger payload files (or npz members) are refused

@@ -142,6 +142,10 @@ class ServerConfig:
     map_stride: int = 1
     #: Colour map.ply by agent instead of the images' colours.
     color_by_agent: bool = False
+    #: Submaps are untrusted: one with more keyframes than this is refused.
+    max_submap_keyframes: int = 100_000
+    #: Submaps are untrusted: a payload file (or an npz member, uncompressed) larger than this is refused.
+    max_payload_bytes: int = 2 ** 31
 
 
 @dataclass

@@ -14,7 +14,7 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Union
+from typing import Iterable, Optional, Union
 
 import numpy as np
 import torch
@@ -26,6 +26,7 @@ from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.submap.format import SubmapData
+from gtsam_mamd.submap.limits import ReaderLimits
 from gtsam_mamd.submap.reader import read_submap
 
 #: (agent name, keyframe id): a keyframe's identity across runs of the server.
@@ -133,12 +134,14 @@ def _keyframes(data: SubmapData, name: str, prior: PointmapPrior, first_gid: int
     return out
 
 
-def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior) -> GlobalBuffer:
+def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior,
+                limits: Optional[ReaderLimits] = None) -> GlobalBuffer:
     """Read every submap into one global keyframe buffer.
 
     Args:
         urls: submap folders (paths or fsspec URLs), the reference agent first.
         prior: the prior that will decode pairs; submaps made with another prior are skipped.
+        limits: what one (untrusted) submap may make the reader load.
 
     Returns:
         the buffer; unusable submaps are listed in ``skipped`` with the reason, never raised.
@@ -148,7 +151,7 @@ def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior) -
     for raw in urls:
         url = os.fspath(raw)
         try:
-            data = read_submap(url)
+            data = read_submap(url, limits=limits)
             _check_usable(data, url, prior)
             name = _agent_name(data, url, taken)
             kfs = _keyframes(data, name, prior, len(buf.keyframes))

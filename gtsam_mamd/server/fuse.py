@@ -43,6 +43,7 @@ from gtsam_mamd.server.align import Alignment, estimate_alignment
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey, load_buffer
 from gtsam_mamd.server.loops import PairCache, Verified, build_index, propose, verify
 from gtsam_mamd.server.robust import RobustResult, robust_optimize
+from gtsam_mamd.submap.limits import ReaderLimits
 from gtsam_mamd.submap.store import Store
 from gtsam_mamd.timing import StageTimer
 
@@ -268,7 +269,8 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
     cache = PairCache() if cache is None else cache
     decoded0, hits0 = cache.decoded, cache.hits
     with timer.stage("read"):
-        buf = load_buffer(submap_urls, prior)
+        buf = load_buffer(submap_urls, prior, ReaderLimits(cfg.server.max_submap_keyframes,
+                                                           cfg.server.max_payload_bytes))
     if not buf.agents:
         reasons = "; ".join(f"{s.url}: {s.reason}" for s in buf.skipped) or "no submap given"
         raise SubmapError(f"nothing to fuse: {reasons}")

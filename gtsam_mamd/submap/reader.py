@@ -1,17 +1,22 @@
-"""Read and validate a submap (see :mod:`gtsam_mamd.submap.format`)."""
+"""Read and validate a submap (see :mod:`gtsam_mamd.submap.format`).
+
+Submaps are untrusted input: file names, sizes, array headers and poses are checked before use
+(:mod:`gtsam_mamd.submap.limits`), and every problem is a :class:`SubmapError` naming the submap.
+"""
 
 from __future__ import annotations
 
 import json
 import tempfile
 from pathlib import Path
-from typing import Union
+from typing import Optional, Union
 
 import numpy as np
 
 from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.submap.format import FORMAT_NAME, FORMAT_VERSION, MANIFEST, SubmapData, sha256
-from gtsam_mamd.submap.store import Store, load_npz
+from gtsam_mamd.submap.limits import ReaderLimits, check_name, count, frame_shapes, keyframe_shapes, load_npz_checked
+from gtsam_mamd.submap.store import Store
 from retrieval import IndexFileError, KeyframeIndex
 
 _KEYFRAME_KEYS = ("kf_id", "frame_index", "timestamp", "T_wc", "X", "C", "N", "rgb")
@@ -39,64 +44,127 @@ def read_manifest(url: Union[str, Path]) -> dict:
     if manifest.get("version") != FORMAT_VERSION:
         raise SubmapError(f"{store.url}: submap format version {manifest.get('version')!r}; this reader "
                           f"supports version {FORMAT_VERSION}")
+    files = manifest.get("files", {})
+    if not isinstance(files, dict) or not all(isinstance(v, dict) for v in files.values()):
+        raise SubmapError(f"{store.url}/{MANIFEST}: 'files' is not a mapping of file names to checksums")
+    for rel in files:
+        check_name(store.url, rel)
+    if "payload" in manifest:
+        check_name(store.url, manifest["payload"])
     return manifest
 
 
-def _checked(store: Store, manifest: dict, rel: str) -> bytes:
+def _checked(store: Store, manifest: dict, rel: str, limits: ReaderLimits) -> bytes:
     entry = manifest.get("files", {}).get(rel)
     if entry is None:
         raise SubmapError(f"{store.url}: {rel} is not listed in {MANIFEST}")
+    size = entry.get("bytes")
+    if not isinstance(size, int) or size < 0:
+        raise SubmapError(f"{store.url}: {MANIFEST} gives no byte size for {rel}")
+    if size > limits.max_payload_bytes:
+        raise SubmapError(f"{store.url}: {rel} is listed at {size} bytes, over the limit of "
+                          f"{limits.max_payload_bytes} (server.max_payload_bytes)")
     if not store.exists(rel):
         raise SubmapError(f"{store.url}: {rel} is missing")
-    blob = store.read_bytes(rel)
-    if len(blob) != entry.get("bytes") or sha256(blob) != entry.get("sha256"):
+    blob = store.read_bytes(rel, max_bytes=size)
+    if len(blob) < size:
+        raise SubmapError(f"{store.url}: {rel} is truncated ({len(blob)} of {size} bytes)")
+    if len(blob) != size or sha256(blob) != entry.get("sha256"):
         raise SubmapError(f"{store.url}: {rel} is corrupted (checksum mismatch)")
     return blob
 
 
-def verify_submap(url: Union[str, Path]) -> dict:
+def verify_submap(url: Union[str, Path], limits: Optional[ReaderLimits] = None) -> dict:
     """Check every file listed in the manifest against its checksum; returns the manifest."""
     store = Store(url)
     manifest = read_manifest(url)
     for rel in manifest.get("files", {}):
-        _checked(store, manifest, rel)
+        _checked(store, manifest, rel, limits or ReaderLimits())
     return manifest
 
 
-def read_submap(url: Union[str, Path], load_index: bool = False) -> SubmapData:
+def read_submap(url: Union[str, Path], load_index: bool = False, limits: Optional[ReaderLimits] = None) -> SubmapData:
     """Load a submap, verifying the checksum of every payload file it reads.
 
     Args:
         url: submap folder (path or fsspec URL).
         load_index: also load the agent's saved retrieval index.
+        limits: keyframes per submap and bytes per payload file (default :class:`ReaderLimits`).
 
     Raises:
-        SubmapError: naming the submap and the file that is missing, corrupted or malformed.
+        SubmapError: naming the submap and the file that is missing, corrupted or malformed, an
+            unsafe file name, a size over the limits, an array of the wrong shape or dtype, or a
+            pose that is not a finite Sim(3).
     """
+    limits = limits or ReaderLimits()
     store = Store(url)
     manifest = read_manifest(url)
     payload = manifest.get("payload")
     if not isinstance(payload, str):
         raise SubmapError(f"{store.url}/{MANIFEST}: no payload folder")
+    camera = manifest.get("camera")
     try:
-        kfs = load_npz(_checked(store, manifest, f"{payload}/keyframes.npz"))
-        enc = load_npz(_checked(store, manifest, f"{payload}/encodings.npz"))
-        frames = load_npz(_checked(store, manifest, f"{payload}/frames.npz"))
-        edges = json.loads(_checked(store, manifest, f"{payload}/edges.json"))
-    except SubmapError:
-        raise
-    except Exception as exc:  # a payload that passed its checksum but does not parse
-        raise SubmapError(f"{store.url}: malformed payload ({exc})") from None
+        H, W = (int(camera["height"]), int(camera["width"])) if isinstance(camera, dict) else (None, None)
+    except (KeyError, TypeError, ValueError):
+        raise SubmapError(f"{store.url}/{MANIFEST}: the camera has no valid width and height") from None
+
+    def keyframe_expectations(headers: dict) -> dict:
+        K = headers["kf_id"][0][0] if "kf_id" in headers and len(headers["kf_id"][0]) == 1 else -1
+        if K > limits.max_keyframes:
+            raise SubmapError(f"{store.url}: {K} keyframes, over the limit of {limits.max_keyframes} "
+                              "(server.max_submap_keyframes)")
+        listed = count(manifest, "keyframes")
+        if listed is not None and K != listed:
+            raise SubmapError(f"{store.url}: keyframes.npz holds {K} keyframes, the manifest counts {listed}")
+        want = keyframe_shapes(K, H if H is not None else -1, W if W is not None else -1)
+        if H is None:  # no camera: the image size is checked later, as unusable
+            want = {k: v for k, v in want.items() if len(v[0]) <= 3 and k != "C"}
+        return want
+
+    def frame_expectations(headers: dict) -> dict:
+        F = headers["frame_index"][0][0] if "frame_index" in headers and len(headers["frame_index"][0]) == 1 else -1
+        return frame_shapes(F)
+
+    def npz(name: str, expected=lambda h: {}) -> dict:
+        rel = f"{payload}/{name}"
+        return load_npz_checked(_checked(store, manifest, rel, limits), f"{store.url}: {name}", limits, expected)
+
+    kfs = npz("keyframes.npz", keyframe_expectations)
+    enc = npz("encodings.npz")
+    frames = npz("frames.npz", frame_expectations)
+    try:
+        edges = json.loads(_checked(store, manifest, f"{payload}/edges.json", limits))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:  # a payload that passed its checksum but does not parse
+        raise SubmapError(f"{store.url}: malformed payload edges.json ({exc})") from None
     for keys, arrays, name in ((_KEYFRAME_KEYS, kfs, "keyframes.npz"), (_FRAME_KEYS, frames, "frames.npz")):
         missing = [k for k in keys if k not in arrays]
         if missing:
             raise SubmapError(f"{store.url}: {name} lacks {', '.join(missing)}")
+    _check_edges(store, edges)
+    _check_poses(store, kfs["T_wc"], "keyframes.npz: T_wc")
+    _check_poses(store, frames["T_kf"], "frames.npz: T_kf")
     K = len(kfs["kf_id"])
     encodings = _encodings(store, enc, K)
     retrieval, rows = _retrieval(store, enc, encodings, K)
-    index = _load_index(store, manifest, payload) if load_index else None
+    index = _load_index(store, manifest, payload, limits) if load_index else None
     return SubmapData(manifest=manifest, **{k: kfs[k] for k in _KEYFRAME_KEYS}, encodings=encodings,
                       retrieval=retrieval, frames=frames, edges=edges, retrieval_index=index, retrieval_rows=rows)
+
+
+def _check_poses(store: Store, T: np.ndarray, what: str) -> None:
+    """Every (4, 4) pose finite, with bottom row (0, 0, 0, 1) and a positive-scale rotation block."""
+    T = np.asarray(T, dtype=np.float64)
+    if not np.isfinite(T).all():
+        bad = int(np.flatnonzero(~np.isfinite(T).reshape(len(T), -1).all(1))[0])
+        raise SubmapError(f"{store.url}: {what}: pose {bad} is not finite (NaN or inf)")
+    if len(T) and (not np.allclose(T[:, 3], [0, 0, 0, 1]) or not (np.linalg.det(T[:, :3, :3]) > 0).all()):
+        raise SubmapError(f"{store.url}: {what}: not Sim(3) poses (bottom row or rotation block)")
+
+
+def _check_edges(store: Store, edges: object) -> None:
+    if not isinstance(edges, list) or not all(
+            isinstance(e, dict) and isinstance(e.get("i"), int) and isinstance(e.get("j"), int) for e in edges):
+        raise SubmapError(f"{store.url}: edges.json is not a list of edges with integer 'i' and 'j'")
 
 
 def _encodings(store: Store, enc: dict, K: int) -> dict:
@@ -137,7 +205,7 @@ def _retrieval(store: Store, enc: dict, encodings: dict, K: int):
     return [flat[offsets[k]:offsets[k + 1]].astype(np.float32) for k in range(K)], None
 
 
-def _load_index(store: Store, manifest: dict, payload: str) -> KeyframeIndex:
+def _load_index(store: Store, manifest: dict, payload: str, limits: ReaderLimits) -> KeyframeIndex:
     prefix = f"{payload}/retrieval/"
     rels = [rel for rel in manifest.get("files", {}) if rel.startswith(prefix)]
     if not rels:
@@ -147,7 +215,7 @@ def _load_index(store: Store, manifest: dict, payload: str) -> KeyframeIndex:
         for rel in rels:
             out = root / rel[len(prefix):]
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_bytes(_checked(store, manifest, rel))
+            out.write_bytes(_checked(store, manifest, rel, limits))
         try:
             return KeyframeIndex.load(root)
         except IndexFileError as exc:

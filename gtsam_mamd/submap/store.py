@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import os
 import uuid
-from typing import Union
+from typing import Optional, Union
 
 import fsspec
 import numpy as np
@@ -30,9 +30,10 @@ class Store:
     def exists(self, rel: str = "") -> bool:
         return bool(self.fs.exists(self.path(rel)))
 
-    def read_bytes(self, rel: str) -> bytes:
+    def read_bytes(self, rel: str, max_bytes: Optional[int] = None) -> bytes:
+        """The file's bytes; with ``max_bytes``, at most ``max_bytes + 1`` of them (so longer is detectable)."""
         with self.fs.open(self.path(rel), "rb") as f:
-            return f.read()
+            return f.read() if max_bytes is None else f.read(max_bytes + 1)
 
     def write_bytes(self, rel: str, data: bytes) -> None:
         """Write one file atomically: temporary name + rename locally, one PUT on object stores."""
@@ -69,8 +70,3 @@ def npz_bytes(arrays: dict[str, np.ndarray], compress: bool = True) -> bytes:
     buf = io.BytesIO()
     (np.savez_compressed if compress else np.savez)(buf, **arrays)
     return buf.getvalue()
-
-
-def load_npz(data: bytes) -> dict[str, np.ndarray]:
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}

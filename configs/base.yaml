@@ -76,6 +76,7 @@ server:
   align_inlier_rel: 0.05
   align_iterations: 300
   align_min_inliers: 0.3
+  align_hypotheses: 3  # per agent pair, chosen jointly (PCM-style); 1: one RANSAC consensus per pair
   robust_iters: 4
   min_inlier_frac: 0.3
   mad_k: 3.0

@@ -128,6 +128,9 @@ class ServerConfig:
     align_iterations: int = 300
     #: An inter-agent edge is rejected when fewer of its points fit its agent pair's consensus.
     align_min_inliers: float = 0.3
+    #: Alignment hypotheses per agent pair, chosen jointly by the edges they explain (server/consistency.py,
+    #: against consistent groups of false loops); 1: one RANSAC consensus per pair (server/align.py).
+    align_hypotheses: int = 3
     #: Rounds of graduated down-weighting after the global solve.
     robust_iters: int = 4
     #: Loop/inter edges with a smaller consistency after a solve are outliers, whatever the others do.

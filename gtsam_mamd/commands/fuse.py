@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--poll", type=float, default=2.0, metavar="S", help="--watch: seconds between polls (default: 2)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="--watch: stop after S seconds even if an agent never completes (default: wait)")
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="keep every decoded keyframe pair in DIR (a path or fsspec URL), so that a restarted fuse "
+                        "decodes none again (default with --watch: OUT/pair_cache; without: no cache kept)")
     p.set_defaults(func=cmd_fuse)
 
 
@@ -58,7 +61,14 @@ def cmd_fuse(args: argparse.Namespace) -> int:
     prior = make_prior(name, checkpoint=args.checkpoint, device=args.device, seed=args.seed)
     if prior.capabilities.simulated:
         print("fuse: prior 'simulated' fabricates network outputs from ground truth (a test tool)", file=sys.stderr)
+    cache_url = args.cache or (f"{args.out.rstrip('/')}/pair_cache" if args.watch else None)
+    cache = None
+    if cache_url is not None:
+        from gtsam_mamd.server.pair_store import PersistentPairCache
+
+        cache = PersistentPairCache(cache_url, device=prior.device)
     if args.watch:
+        from gtsam_mamd.server.fuse import read_published
         from gtsam_mamd.server.watch import watch
 
         def report(rnd, result) -> None:
@@ -67,14 +77,17 @@ def cmd_fuse(args: argparse.Namespace) -> int:
                   file=sys.stderr)
 
         rounds = watch(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin, poll_s=args.poll,
-                       timeout_s=args.timeout, on_round=report)
+                       timeout_s=args.timeout, on_round=report, cache=cache)
+        if not rounds and read_published(args.out) is not None:
+            print(f"fuse --watch: {args.out} is up to date with every submap (resumed)")
+            return 0
         if not rounds:
             print(f"fuse --watch: no submap was published at {', '.join(args.agents)} before the timeout",
                   file=sys.stderr)
             return 1
         print(f"fuse --watch: {len(rounds)} fusion rounds -> {args.out}")
         return 0
-    result = fuse(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin)
+    result = fuse(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin, cache=cache)
     print(result.summary)
     return 0
 

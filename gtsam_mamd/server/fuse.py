@@ -6,7 +6,9 @@ Stages (each timed in the report):
 2. ``retrieval``: candidate edges, predecessor, the agents' own, intra- and inter-agent retrieval
    (:mod:`.loops`).
 3. ``edges``: decode, match and verify each candidate (cached per keyframe pair).
-4. ``align``: per-agent Sim(3) into the global frame from the inter-agent edges (:mod:`.align`).
+4. ``align``: per-agent Sim(3) into the global frame from the inter-agent edges, chosen among
+   several hypotheses per agent pair by the edges they explain jointly (:mod:`.consistency`;
+   one RANSAC consensus per pair, :mod:`.align`, with ``server.align_hypotheses: 1``).
 5. ``graph``: one global graph of the shared builder's factors, gauge = the reference agent's first
    keyframe fixed in 7 DOF (and each further component's root), solved with graduated
    down-weighting of inconsistent edges (:mod:`.robust`).
@@ -18,7 +20,14 @@ Stages (each timed in the report):
        map_component<k>.ply       the points of each further component (own frame), if any
        transforms.json            per-agent Sim(3) into the global frame
        report.json                written last: loops per agent pair, rejected edges, residuals,
-                                  timings, skipped agents and components
+                                  timings, skipped agents and components, and ``outputs``: the
+                                  sha256 of every file above
+
+   Crash safety: the output stage first removes an earlier ``report.json``, then writes each file
+   atomically and ``report.json`` last. A fusion killed at any point therefore leaves either the
+   earlier complete folder (killed before the output stage) or a folder without ``report.json``;
+   :func:`read_published` accepts a folder only when its report is there and every output it
+   lists matches its checksum.
 """
 
 from __future__ import annotations
@@ -41,11 +50,16 @@ from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.server.align import Alignment, estimate_alignment
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey, load_buffer
+from gtsam_mamd.server.consistency import consistent_alignment
 from gtsam_mamd.server.loops import PairCache, Verified, build_index, propose, verify
 from gtsam_mamd.server.robust import RobustResult, robust_optimize
+from gtsam_mamd.submap.format import sha256
 from gtsam_mamd.submap.limits import ReaderLimits
 from gtsam_mamd.submap.store import Store
 from gtsam_mamd.timing import StageTimer
+
+#: The fused folder's report, written last.
+REPORT = "report.json"
 
 #: Colours of agents in ``map.ply`` when ``server.color_by_agent`` (cycled).
 AGENT_COLOURS = np.array([[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180],
@@ -281,7 +295,8 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
         verified = verify(buf, candidates, prior, cfg, cache)
     accepted = [v.edge for v in verified if v.accepted]
     with timer.stage("align"):
-        alignment = estimate_alignment(buf, [e for e in accepted if e.kind == "inter"], cfg.server, shared_origin)
+        align = consistent_alignment if cfg.server.align_hypotheses > 1 else estimate_alignment
+        alignment = align(buf, [e for e in accepted if e.kind == "inter"], cfg.server, shared_origin)
     align_rejected = {k: f for p in alignment.pairs for k, f in p.edge_fracs.items() if k in p.rejected}
     graph_edges = [e for e in accepted if (e.i, e.j) not in align_rejected]
     start = initial_poses(buf, alignment, initial, cfg.server.align_inlier_rel)
@@ -294,18 +309,24 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
     with timer.stage("output"):
         transforms = _transforms(buf, alignment, poses)
         store = Store(out)
+        store.remove(REPORT)  # from here until the new report, the folder does not look complete
+        outputs: dict[str, str] = {}
+
+        def put(rel: str, blob: bytes) -> None:
+            store.write_bytes(rel, blob)
+            outputs[rel] = sha256(blob)
+
         for agent in buf.agents:
             ts, P = frame_poses(buf, poses, agent.name)
-            store.write_bytes(f"trajectories/{agent.name}.txt", format_tum(ts, P).encode())
-            store.write_bytes(f"keyframes/{agent.name}.txt",
-                              format_tum(agent.data.timestamp, [poses[g] for g in agent.gids]).encode())
+            put(f"trajectories/{agent.name}.txt", format_tum(ts, P).encode())
+            put(f"keyframes/{agent.name}.txt", format_tum(agent.data.timestamp, [poses[g] for g in agent.gids]).encode())
         for k, comp in enumerate(alignment.components):
-            store.write_bytes("map.ply" if k == 0 else f"map_component{k}.ply", _map_points(buf, poses, comp, cfg))
+            put("map.ply" if k == 0 else f"map_component{k}.ply", _map_points(buf, poses, comp, cfg))
         current = {f"map_component{k}.ply" for k in range(1, len(alignment.components))}
         for name in store.listdir():  # components of an earlier fusion into this folder
             if name.startswith("map_component") and name not in current:
                 store.remove(name)
-        store.write_bytes("transforms.json", json.dumps(transforms, indent=2).encode())
+        put("transforms.json", json.dumps(transforms, indent=2).encode())
     loops, records = _loop_report(buf, verified, align_rejected, robust, robust.weights)
     sol = robust.solution
     report = {
@@ -335,12 +356,35 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
                       if robust.consistency else None},
         "cache": {"decoded": cache.decoded - decoded0, "hits": cache.hits - hits0},
         "timings": timer.as_dict(),
+        "outputs": outputs,
     }
     report["wall_seconds"] = round(time.perf_counter() - t0, 3)
     summary = _summary(report, out)
     report["summary"] = summary
-    store.write_bytes("report.json", json.dumps(report, indent=2).encode())
+    store.write_bytes(REPORT, json.dumps(report, indent=2).encode())
     return FuseResult(out, report, transforms, poses, buf, alignment, robust, verified, summary)
+
+
+def read_published(out_url: Union[str, os.PathLike]) -> Optional[dict]:
+    """The report of a complete fused folder, or None when the folder is absent or incomplete.
+
+    Complete: ``report.json`` is there, parses, and every file in its ``outputs`` exists with
+    that sha256 (a fusion killed during its output stage leaves no report; see the module docstring).
+    """
+    store = Store(out_url)
+    if not store.exists(REPORT):
+        return None
+    try:
+        report = json.loads(store.read_bytes(REPORT))
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    outputs = report.get("outputs") if isinstance(report, dict) else None
+    if not isinstance(outputs, dict) or not outputs:
+        return None
+    for rel, digest in outputs.items():
+        if not store.exists(rel) or sha256(store.read_bytes(rel)) != digest:
+            return None
+    return report
 
 
 def _placed_by(buf: GlobalBuffer, alignment: Alignment, a: int) -> str:

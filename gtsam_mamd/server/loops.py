@@ -210,12 +210,16 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
     if prior.capabilities.needs_pose_guess:
         guesses = [sim3.relative(buf.keyframes[c.i].T_wc, buf.keyframes[c.j].T_wc) if c.kind == "sequential"
                    else None for c in todo]
-    new = match_pairs(prior, [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in todo], cfg.local_opt.Q_conf,
-                      cfg.matching, guesses=guesses, kinds=[c.kind for c in todo], batch=max(1, cfg.server.batch))
-    for c, e in zip(todo, new):
-        cache.put(buf.key_of[c.i], buf.key_of[c.j], e)
-        cache.decoded += 1
-        edges[c.key] = e
+    batch = max(1, cfg.server.batch)
+    for start in range(0, len(todo), batch):  # into the cache batch by batch: a killed run keeps what it did
+        chunk = todo[start:start + batch]
+        new = match_pairs(prior, [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in chunk], cfg.local_opt.Q_conf,
+                          cfg.matching, guesses=None if guesses is None else guesses[start:start + batch],
+                          kinds=[c.kind for c in chunk], batch=batch)
+        for c, e in zip(chunk, new):
+            cache.put(buf.key_of[c.i], buf.key_of[c.j], e)
+            cache.decoded += 1
+            edges[c.key] = e
     out = []
     for c in candidates:
         e = edges[c.key]

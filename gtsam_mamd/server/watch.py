@@ -8,6 +8,13 @@ residuals are re-evaluated on the current canonical pointmaps) and starts the gl
 the previous round's poses, so a round costs the new keyframes' edges and a warm-started solve.
 The watch ends once every submap is complete (its manifest says ``complete``) and fused, or at
 the timeout.
+
+With a :class:`~gtsam_mamd.server.pair_store.PersistentPairCache` (the CLI's default, in
+``<out>/pair_cache/``), a watcher killed at any point and started again resumes: the pairs decoded
+before the kill are loaded instead of decoded, and when the output folder holds a complete
+publication (:func:`~gtsam_mamd.server.fuse.read_published`), the submap states it fused and its
+poses (the warm start) are taken from the state saved beside the cache, so unchanged submaps are
+not fused again.
 """
 
 from __future__ import annotations
@@ -21,8 +28,9 @@ import numpy as np
 from gtsam_mamd.config import Config
 from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.prior.base import PointmapPrior
-from gtsam_mamd.server.fuse import FuseResult, fuse
+from gtsam_mamd.server.fuse import FuseResult, fuse, read_published
 from gtsam_mamd.server.loops import PairCache
+from gtsam_mamd.server.pair_store import PersistentPairCache
 from gtsam_mamd.submap.reader import read_manifest
 
 #: (payload folder, complete) of a published submap.
@@ -70,7 +78,8 @@ def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shar
         timeout_s: stop after this long even if some agent never completes (None: wait).
         on_round: called after each fusion with its round record and result.
         sleep: the wait between polls (tests pass a function that publishes the next submap).
-        cache: decoded pairs to start from and extend (default: a new cache).
+        cache: decoded pairs to start from and extend (default: a new cache); a
+            :class:`PersistentPairCache` also makes the watch resumable (see the module docstring).
 
     Returns:
         the rounds, in order.
@@ -78,6 +87,12 @@ def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shar
     cache = PairCache() if cache is None else cache
     seen: dict[str, SubmapState] = {}
     warm: dict = {}
+    persistent = isinstance(cache, PersistentPairCache)
+    state = cache.read_state() if persistent else None
+    if state is not None:
+        warm = {(str(a), int(k)): np.array(T, dtype=np.float64).reshape(4, 4) for a, k, T in state["warm"]}
+        if read_published(out) is not None:  # the last fusion was published: its inputs need no new round
+            seen = {u: (str(p), bool(c)) for u, (p, c) in state["seen"].items()}
     rounds: list[WatchRound] = []
     t_start = time.monotonic()
     while True:
@@ -90,6 +105,9 @@ def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shar
             result = fuse(published, out, prior, cfg, shared_origin=shared_origin, cache=cache, initial=warm)
             warm = {result.buffer.key_of[g]: np.asarray(T) for g, T in result.poses.items()}
             seen.update({u: states[u] for u in changed})
+            if persistent:
+                cache.write_state({"seen": {u: list(v) for u, v in seen.items()},
+                                   "warm": [[a, k, T.reshape(-1).tolist()] for (a, k), T in warm.items()]})
             rnd = WatchRound(changed, len(result.poses), cache.decoded - decoded0, cache.hits - hits0,
                              time.perf_counter() - t0, [u for u in published if states[u][1]])
             rounds.append(rnd)

@@ -7,6 +7,15 @@ its keyframes store (no checkpoint is needed): canonical points and confidences 
 the encoder tokens in fp16 and the rows of the retrieval tokens among them. Goal: at most 4 MB per keyframe at 512x384.
 
     python bench/agent.py [--quick] [--priors simulated rgbd]
+
+``--long`` measures long runs instead: one synthetic agent over 3000 frames at 64x48 (``--quick``:
+600) with the ``simulated`` prior, once with the windowed solve (``local_opt.window`` W and
+``full_every`` M, the defaults unless ``--window``/``--full-every``) and once solving the whole graph
+at every keyframe (W = 0), each in its own process. It prints, side by side, the solve time per
+keyframe against the keyframe count (median per bin of keyframes), the resident memory against the
+frame count and the peak, the keyframes whose payloads were offloaded, and both ATEs.
+
+    python bench/agent.py --long [--quick] [--window 12] [--full-every 25]
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -73,14 +83,128 @@ def child(prior_name: str, data_root: str, size: int, out: str) -> dict:
             "submap_mb": payload / MB, "mb_per_keyframe": payload / MB / max(kfs, 1)}
 
 
+def _rss_mb() -> float:
+    """Current resident memory of this process, MB (Linux)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / MB
+
+
+def long_child(data_root: str, size: int, window: int, full_every: int) -> dict:
+    """One long agent run in this process: per-keyframe solve seconds, RSS against frames, ATE."""
+    import time
+
+    import torch
+
+    from gtsam_mamd.agent.slam import AgentSLAM
+    from gtsam_mamd.config import load_config
+    from gtsam_mamd.data.preprocess import network_frames
+    from gtsam_mamd.data.registry import open_sequence, resolve_sequence
+    from gtsam_mamd.eval.ate import Trajectory, ate
+    from gtsam_mamd.prior import make_prior
+    from gtsam_mamd.timing import StageTimer
+
+    torch.set_num_threads(1)
+    cfg = load_config(overrides=(f"dataset.img_size={size}", f"local_opt.window={window}",
+                                 f"local_opt.full_every={full_every}"))
+    seq = open_sequence(resolve_sequence("synth_agent1", data_root=data_root), cfg.dataset)
+    timer = StageTimer()
+    slam = AgentSLAM(make_prior("simulated", device="cpu"), cfg, 0, timer)
+    solve_s, rss = [], []
+    t0 = time.perf_counter()
+    for n, (frame, _) in enumerate(network_frames(seq, cfg), start=1):
+        kfs, before = len(slam.keyframes), timer.seconds["graph"]
+        slam.process(frame)
+        if len(slam.keyframes) > kfs and kfs:
+            solve_s.append([len(slam.keyframes), timer.seconds["graph"] - before])
+        if n % 100 == 0:
+            rss.append([n, round(_rss_mb(), 1)])
+    slam.finish()
+    wall = time.perf_counter() - t0
+    _, ts, poses = slam.frame_poses()
+    gt = Trajectory(*seq.gt_trajectory(), "gt")
+    return {"window": window, "full_every": full_every, "frames": len(slam.frames), "keyframes": len(slam.keyframes),
+            "loop_edges": slam.stats.loop_edges, "lost": slam.stats.lost, "full_solves": slam.stats.full_solves,
+            "solves": slam.stats.solves, "graph_s": timer.seconds["graph"], "wall_s": wall,
+            "offloaded": slam.payloads.offloads, "reloaded": slam.payloads.loads,
+            "ate_sim3_m": ate(gt, Trajectory(ts, poses, "est"), "sim3").stats.rmse, "solve_s": solve_s, "rss_mb": rss,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3}
+
+
+def _bins(solve_s: list, edges: list[int]) -> list[float]:
+    """Median solve seconds per keyframe-count bin [edges[k], edges[k + 1])."""
+    out = []
+    for lo, hi in zip(edges, edges[1:]):
+        v = [t for k, t in solve_s if lo <= k < hi]
+        out.append(float(np.median(v)) if v else float("nan"))
+    return out
+
+
+def long_main(quick: bool, window: Optional[int], full_every: Optional[int]) -> None:
+    from gtsam_mamd.config import load_config
+    from gtsam_mamd.data.synth import generate_scene
+
+    opt = load_config().local_opt
+    W = opt.window if window is None else window
+    M = opt.full_every if full_every is None else full_every
+    size, frames = (64, 48), (600 if quick else 3000)
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        generate_scene(Path(tmp) / "SynthMultiagent", agents=1, frames=frames, size=size, seed=0)
+        for w, m in ((W, M), (0, 0)):
+            proc = subprocess.run([sys.executable, __file__, "--long-child", tmp, str(size[0]), str(w), str(m)],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                sys.exit(f"long agent run (window {w}) failed:\n{proc.stderr[-3000:]}")
+            runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    win, full = runs
+    print(f"\nsynth_agent1, {size[0]}x{size[1]}, {frames} frames, simulated prior, 1 torch thread; "
+          f"windowed: W={W}, full solve every M={M} keyframes and at the end; full: whole graph at every keyframe")
+    print(f"{'':>12}{'KF':>6}{'loops':>7}{'solves':>8}{'full':>6}{'graph s':>9}{'wall s':>8}{'ATE sim3':>10}"
+          f"{'peak MB':>9}{'offloaded':>10}")
+    for name, r in (("windowed", win), ("full", full)):
+        print(f"{name:>12}{r['keyframes']:>6}{r['loop_edges']:>7}{r['solves']:>8}{r['full_solves']:>6}"
+              f"{r['graph_s']:>9.1f}{r['wall_s']:>8.1f}{100 * r['ate_sim3_m']:>8.2f}cm{r['peak_rss_mb']:>9.0f}"
+              f"{r['offloaded']:>10}")
+    n_kf = max(win["keyframes"], full["keyframes"])
+    step = max(10, n_kf // 8)
+    edges = list(range(0, n_kf + step, step))
+    print("  solve seconds per keyframe (median) against keyframes:")
+    for lo, hi, a, b in zip(edges, edges[1:], _bins(win["solve_s"], edges), _bins(full["solve_s"], edges)):
+        print(f"    {lo:>4}-{hi - 1:<4} windowed {a:7.3f}   full {b:7.3f}")
+    print("  resident MB against frames:")
+    rss_full = dict(full["rss_mb"])
+    for n, mb in win["rss_mb"][:: max(1, len(win["rss_mb"]) // 10)]:
+        print(f"    {n:>5} windowed {mb:7.1f}   full {rss_full.get(n, float('nan')):7.1f}")
+    print(json.dumps({"long": True, "size": list(size), "frames": frames, "window": W, "full_every": M,
+                      "keyframes": win["keyframes"], "ate_windowed_m": round(win["ate_sim3_m"], 5),
+                      "ate_full_m": round(full["ate_sim3_m"], 5),
+                      "ate_ratio": round(win["ate_sim3_m"] / full["ate_sim3_m"], 3),
+                      "graph_s_windowed": round(win["graph_s"], 1), "graph_s_full": round(full["graph_s"], 1),
+                      "last_bin_solve_s_windowed": round(_bins(win["solve_s"], edges)[-1], 4),
+                      "last_bin_solve_s_full": round(_bins(full["solve_s"], edges)[-1], 4),
+                      "peak_rss_mb_windowed": round(win["peak_rss_mb"]), "peak_rss_mb_full": round(full["peak_rss_mb"])}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="160x120, 60 frames instead of 512x384, 300 frames")
     ap.add_argument("--priors", nargs="+", default=["simulated", "rgbd"], choices=["simulated", "rgbd"])
+    ap.add_argument("--long", action="store_true", help="long runs: windowed against full solve (see above)")
+    ap.add_argument("--window", type=int, default=None, help="--long: W (default: local_opt.window)")
+    ap.add_argument("--full-every", type=int, default=None, help="--long: M (default: local_opt.full_every)")
     ap.add_argument("--child", nargs=4, metavar=("PRIOR", "ROOT", "SIZE", "OUT"), help=argparse.SUPPRESS)
+    ap.add_argument("--long-child", nargs=4, metavar=("ROOT", "SIZE", "W", "M"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         print(json.dumps(child(args.child[0], args.child[1], int(args.child[2]), args.child[3])))
+        return
+    if args.long_child:
+        root, size, w, m = args.long_child
+        print(json.dumps(long_child(root, int(size), int(w), int(m))))
+        return
+    print_machine()
+    if args.long:
+        long_main(args.quick, args.window, args.full_every)
         return
     print_machine()
     from gtsam_mamd.data.synth import generate_scene

@@ -15,16 +15,29 @@ buffer's tensors and the pair cache's matches, in MB.
 
 The default sizes are 3 agents x 50, 100 and 200 keyframes (about half an hour on two CPU cores,
 dominated by matching); ``--quick`` uses 3 x 6, 12 and 24.
+
+``--false-loops`` measures the false-loop defences instead, on one scene of 3 agents x 30 keyframes
+(``--quick``: 3 x 16): after a clean fusion, forged verification-passing inter-agent edges
+(:mod:`gtsam_mamd.eval.forged`) numbering 0, 10, 25, 50 and 75 % of the true inter-agent edges are
+added, half scattered (true matches pasted onto non-overlapping pairs) and half one consistent
+group from one wrong transform of the last agent (60 degrees about the vertical, 1 m off). For
+each fraction: the rejection precision and recall against the forged edges, the stage that
+rejected them, and the joint keyframe ATE (Sim(3), all agents) against the clean one; with
+``--plot PNG`` also a figure of both.
+
+    python bench/fuse.py --false-loops [--quick] [--plot docs/images/false_loops.png]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import torch
@@ -112,6 +125,101 @@ def run_size(K: int, root: Path, prior, cfg) -> dict:
             "rejected": len(rep["rejected_edges"]), **state_mb(result, cache)}
 
 
+FRACTIONS = (0.0, 0.10, 0.25, 0.50, 0.75)
+
+
+def keyframe_ate(result) -> float:
+    """Joint Sim(3) ATE RMSE (m) of every agent's fused keyframes against their ground truth."""
+    from gtsam_mamd.eval.ate import Trajectory, joint_ate
+
+    pairs = {}
+    for a in result.buffer.agents:
+        kfs = [result.buffer.keyframes[g] for g in a.gids]
+        ts = np.array([k.frame.timestamp for k in kfs])
+        gt = np.array([k.frame.encoding.arrays["T_wc_gt"] for k in kfs])
+        est = np.array([result.poses[g] for g in a.gids])
+        pairs[a.name] = (Trajectory(ts, gt, "gt"), Trajectory(ts, est, "fused"))
+    return joint_ate(pairs, "sim3").rmse
+
+
+def false_loops(K: int, root: Path, prior, cfg, plot: Optional[str]) -> dict:
+    """Rejection precision/recall and joint ATE against the forged fraction (see the docstring)."""
+    from gtsam_mamd.eval import forged
+
+    scene = generate_scene(root / "scene", scene="benchfl", agents=AGENTS, frames=2 * K, size=(128, 96), seed=0)
+    rng = np.random.default_rng(K)
+    urls = []
+    for a in range(AGENTS):
+        url = str(root / "submaps" / f"agent{a + 1}")
+        write_submap(url, make_submap(scene / f"benchfl_part{a + 1}", f"agent{a + 1}", a, prior, cfg, rng))
+        urls.append(url)
+    cache = PairCache()
+    clean = fuse(urls, root / "clean", prior, cfg, cache=cache)
+    buf = clean.buffer
+    true_inter = [v.edge for v in clean.verified if v.accepted and v.candidate.kind == "inter"]
+    proposed = {v.candidate.key for v in clean.verified}
+    centre = np.mean([k.frame.encoding.arrays["T_wc_gt"][:3, 3] for k in buf.keyframes.values()], 0) * [1, 1, 0]
+    E = forged.vertical_rotation(60.0, [1.0, 0.0, 0.0], centre)
+    n_max = int(round(max(FRACTIONS) * len(true_inter)))
+    group_all = forged.aliased_group(buf.keyframes, buf.agent_of, AGENTS - 1, E, n_max - n_max // 2, 0.12, proposed)
+    scattered_all = forged.wrong_pairs(buf.keyframes, buf.agent_of, n_max, seed=1,
+                                       exclude=proposed | {(e.i, e.j) for e in group_all})
+    clean_ate = keyframe_ate(clean)
+    rows = []
+    for frac in FRACTIONS:
+        n = int(round(frac * len(true_inter)))
+        group = group_all[: n - n // 2]
+        scattered = [forged.pasted(i, j, e, "inter")
+                     for (i, j), e in zip(scattered_all[: n - len(group)], itertools.cycle(true_inter))]
+        run_cache = cache.copy()
+        keys = []
+        for e in group + scattered:
+            keys.append((buf.key_of[e.i], buf.key_of[e.j]))
+            run_cache.put(*keys[-1], e)
+        t0 = time.perf_counter()
+        res = fuse(urls, root / f"forged{int(100 * frac)}", prior, cfg, cache=run_cache, extra_candidates=keys)
+        scores = forged.rejection_scores(res.report, keys)
+        rows.append({"fraction": frac, "forged": len(keys), "consistent_group": len(group), **scores,
+                     "ate_m": keyframe_ate(res), "seconds": time.perf_counter() - t0})
+        r = rows[-1]
+        print(f"forged {100 * frac:4.0f} % ({r['forged']:>3} edges, {r['consistent_group']} in the consistent group): "
+              f"precision {r['precision']:.3f} recall {r['recall']:.3f} (rejected {r['rejected']}: "
+              f"{', '.join(f'{k} {v}' for k, v in r['by_stage'].items()) or 'none forged'}) | joint keyframe ATE "
+              f"{100 * r['ate_m']:.2f} cm ({r['ate_m'] / clean_ate:.3f} x clean) | {r['seconds']:.1f} s", flush=True)
+    if plot:
+        plot_false_loops(rows, clean_ate, len(true_inter), plot)
+        print(f"plot: {plot}")
+    return {"true_inter_edges": len(true_inter), "clean_ate_m": clean_ate, "rows": rows}
+
+
+def plot_false_loops(rows: list[dict], clean_ate: float, n_true: int, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = [100 * r["fraction"] for r in rows]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    ax1.plot(x, [100 * r["ate_m"] for r in rows], "o-", label="with forged edges")
+    ax1.axhline(100 * clean_ate, color="grey", ls="--", label="clean")
+    ax1.axhline(110 * clean_ate, color="grey", ls=":", label="clean + 10 %")
+    ax1.set_xlabel(f"forged edges, % of the {n_true} true inter-agent edges")
+    ax1.set_ylabel("joint keyframe ATE [cm]")
+    ax1.set_ylim(bottom=0)
+    ax1.legend(fontsize=8)
+    ax2.plot(x, [r["precision"] for r in rows], "o-", label="precision")
+    ax2.plot(x, [r["recall"] for r in rows], "s--", label="recall")
+    ax2.set_xlabel("forged edges [%]")
+    ax2.set_ylabel("rejection of forged edges")
+    ax2.set_ylim(0, 1.05)
+    ax2.legend(fontsize=8)
+    fig.suptitle("False-loop rejection: half scattered, half one consistent wrong group", fontsize=10)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def slope(x, y) -> float:
     """Exponent b of y ~ x^b, least squares in log-log."""
     return float(np.polyfit(np.log(np.asarray(x, float)), np.log(np.asarray(y, float)), 1)[0])
@@ -121,8 +229,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 agents x 6, 12, 24 keyframes")
     ap.add_argument("--sizes", nargs="+", type=int, default=None, help="keyframes per agent (default 50 100 200)")
+    ap.add_argument("--false-loops", action="store_true", help="false-loop rejection against the forged fraction")
+    ap.add_argument("--plot", default=None, metavar="PNG", help="--false-loops: write the figure here")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.false_loops:
+        print_machine()
+        cfg = load_config(overrides=OVERRIDES)
+        with tempfile.TemporaryDirectory() as tmp:
+            out = false_loops(16 if args.quick else 30, Path(tmp), make_prior("simulated", device="cpu"), cfg, args.plot)
+        rows = out["rows"]
+        print(json.dumps({"bench": "fuse_false_loops", "true_inter_edges": out["true_inter_edges"],
+                          "fractions": [r["fraction"] for r in rows], "precision": [round(r["precision"], 3) for r in rows],
+                          "recall": [round(r["recall"], 3) for r in rows], "ate_m": [round(r["ate_m"], 5) for r in rows],
+                          "clean_ate_m": round(out["clean_ate_m"], 5),
+                          "ate_ratio": [round(r["ate_m"] / out["clean_ate_m"], 3) for r in rows]}))
+        return
     sizes = args.sizes or ([6, 12, 24] if args.quick else [50, 100, 200])
     print_machine()
     print(f"config overrides: {' '.join(OVERRIDES)}")

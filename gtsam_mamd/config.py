@@ -83,6 +83,12 @@ class LocalOptConfig:
     depth_eps: float = 1e-6
     #: Pixel stride of the matches that enter the graph (1 = every pixel, as MASt3R-SLAM).
     pixel_stride: int = 1
+    #: Windowed solve: after a new keyframe only the last ``window`` keyframes and their loop
+    #: neighbours are free, the keyframes they connect to are fixed, the rest left out (0: always
+    #: the whole graph). Default from bench/agent.py --long.
+    window: int = 12
+    #: With a window, the whole graph is solved every ``full_every`` keyframes and at the end (0: only at the end).
+    full_every: int = 25
 
 
 @dataclass

@@ -38,7 +38,8 @@ class AgentRun:
 
 
 def submap_from_slam(slam: AgentSLAM, manifest: dict) -> SubmapData:
-    """The agent's state as plain submap arrays."""
+    """The agent's state as plain submap arrays (every keyframe's payload is brought back for it)."""
+    slam.payloads.require_all()
     kfs = slam.keyframes
     enc_keys = sorted(kfs[0].frame.encoding.arrays) if kfs else []
     frames = slam.frames
@@ -139,6 +140,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
                                   seq.camera, complete, init_from_gt)
         with timer.stage("io"):
             write_submap(out, submap_from_slam(slam, manifest))
+        slam.release_inactive()
         return manifest
 
     frames = network_frames(seq, cfg)
@@ -157,6 +159,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
             on_frame(net.index)
     if bar is not None:
         bar.close()
+    slam.finish()
     manifest = publish(complete=True)
     return AgentRun(slam, manifest, str(out))
 

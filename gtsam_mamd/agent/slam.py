@@ -26,12 +26,13 @@ from typing import Optional
 import numpy as np
 
 from factors import sim3
+from gtsam_mamd.agent.payloads import KeyframePayloads
 from gtsam_mamd.config import Config
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.frontend.tracking import FrameTracker
-from gtsam_mamd.graph.builder import optimize_keyframes
+from gtsam_mamd.graph.builder import local_window, optimize_keyframes
 from gtsam_mamd.graph.edges import Edge, match_pairs
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.timing import StageTimer
@@ -74,6 +75,7 @@ class AgentStats:
     loop_candidates: int = 0
     loop_edges: int = 0
     solves: int = 0
+    full_solves: int = 0
     messages: list[str] = field(default_factory=list)
 
 
@@ -107,6 +109,8 @@ class AgentSLAM:
         #: the last tracked inter-frame motion (camera f in camera f-1); None at the start and after a loss
         self._velocity: Optional[np.ndarray] = None
         self._T_w0 = np.eye(4) if T_w0 is None else np.asarray(T_w0, dtype=np.float64)
+        self._last_full = True
+        self.payloads = KeyframePayloads(self.keyframes, prior.device, enabled=cfg.local_opt.window > 0)
         thresh = cfg.retrieval.min_thresh
         self._min_score = prior.retrieval_min_score if thresh is None else float(thresh)
 
@@ -173,6 +177,7 @@ class AgentSLAM:
         if not hits:
             return lost
         candidates = [self.keyframes[h.keyframe_id] for h in hits]
+        self.payloads.require(h.keyframe_id for h in hits)
         T_guess = candidates[0].T_wc
         probe = Keyframe(len(self.keyframes), frame, T_guess, CanonicalPointmap.first(X, C))
         edges = self._match(candidates, probe, kind="loop", guesses=None)
@@ -227,22 +232,56 @@ class AgentSLAM:
         self.edges.extend(seq)
         if loop_ids:
             self.stats.loop_candidates += len(loop_ids)
+            self.payloads.require(loop_ids)
             loops = self._match([self.keyframes[i] for i in loop_ids], kf, "loop", None)
             accepted = [e for e in loops if e.match_frac >= self.cfg.local_opt.min_match_frac]
             self.stats.loop_edges += len(accepted)
             self.edges.extend(accepted)
         self._solve()
 
-    def _solve(self) -> None:
-        """Optimise all keyframe poses with keyframe 0 (``local_opt.pin`` keyframes) fixed."""
+    def _solve(self, full: bool = False) -> None:
+        """Optimise the keyframe poses with keyframe 0 (``local_opt.pin`` keyframes) fixed.
+
+        With ``local_opt.window`` W > 0, only the last W keyframes and their loop neighbours are
+        free and the keyframes they connect to fixed (:func:`local_window`), except every
+        ``local_opt.full_every`` keyframes, when ``full``, or while the graph has at most W
+        keyframes: then the whole graph is solved.
+        """
+        opt = self.cfg.local_opt
+        n = len(self.keyframes)
+        pinned = set(range(min(opt.pin, n)))
+        W, M = int(opt.window), int(opt.full_every)
+        full = full or W <= 0 or n <= W or (M > 0 and n % M == 0)
         with self.timer.stage("graph"):
-            nodes = {kf.id: kf for kf in self.keyframes}
-            fixed = range(min(self.cfg.local_opt.pin, len(self.keyframes)))
-            sol = optimize_keyframes(nodes, self.edges, fixed, self.cfg.local_opt, self.cfg.use_calib,
+            if full:
+                nodes, edges, fixed = self.keyframes, self.edges, pinned
+            else:
+                free, fixed, edges = local_window(self.edges, range(n - W, n), pinned)
+                if not fixed:  # the window is not anchored to the rest (e.g. after relocalisation)
+                    nodes, edges, fixed, full = self.keyframes, self.edges, pinned, True
+                else:
+                    nodes = [self.keyframes[i] for i in sorted(free | fixed)]
+            self.payloads.require(k.id for k in nodes)
+            sol = optimize_keyframes({kf.id: kf for kf in nodes}, edges, fixed, opt, self.cfg.use_calib,
                                      fix_scale=self.fix_scale)
         for node, T in sol.poses.items():
-            self.keyframes[node].T_wc = T
+            if node not in fixed:
+                self.keyframes[node].T_wc = T
         self.stats.solves += 1
+        self.stats.full_solves += int(full)
+        self._last_full = full
+        self.release_inactive()
+
+    def release_inactive(self) -> None:
+        """Move the payloads of the keyframes outside the window out of active memory (none without a window)."""
+        W = int(self.cfg.local_opt.window)
+        if W > 0:
+            self.payloads.release(range(len(self.keyframes) - W))
+
+    def finish(self) -> None:
+        """End of the sequence: a last whole-graph solve unless the last solve was one."""
+        if len(self.keyframes) > 1 and not self._last_full:
+            self._solve(full=True)
 
     # ------------------------------------------------------------------ results
     def frame_poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

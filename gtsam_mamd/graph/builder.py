@@ -171,3 +171,30 @@ def optimize_keyframes(keyframes: Mapping[int, Keyframe], edges: Iterable[Edge],
         n_in = sum(int(((c.abs() <= f.k) & a).sum()) for c, a, f in zip(comps, active, fs))
         inliers[key] = n_in / n_active if n_active else 0.0
     return GraphSolution(poses, error_before, graph.error(result), iterations, costs, inliers)
+
+
+def local_window(edges: Iterable[Edge], newest: Iterable[int], pinned: Iterable[int] = ()
+                 ) -> tuple[set[int], set[int], list[Edge]]:
+    """The windowed sub-problem of a keyframe graph.
+
+    Args:
+        edges: every edge of the graph.
+        newest: the window's keyframes (the last W).
+        pinned: gauge keyframes, never free.
+
+    Returns:
+        (free, fixed, edges): free = the window and the keyframes joined to it by a loop edge
+        (kind other than ``sequential``), minus ``pinned``; edges = those with a free end; fixed =
+        their other ends (the window's boundary, held where they are).
+    """
+    edges = list(edges)
+    window = set(newest)
+    pinned = set(pinned)
+    free = set(window)
+    for e in edges:
+        if e.kind != "sequential" and (e.i in window or e.j in window):
+            free.update((e.i, e.j))
+    free -= pinned
+    used = [e for e in edges if e.i in free or e.j in free]
+    fixed = {n for e in used for n in (e.i, e.j)} - free
+    return free, fixed, used

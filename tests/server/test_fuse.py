@@ -8,6 +8,7 @@ bounding box of all agents' ground-truth camera positions (smaller than the room
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import shutil
 from pathlib import Path
@@ -22,7 +23,7 @@ from gtsam_mamd.config import load_config
 from gtsam_mamd.data.ply import read_ply
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.eval.ate import Trajectory, ate, joint_ate
-from gtsam_mamd.eval.overlap import depth_overlap
+from gtsam_mamd.eval import forged as forged_edges
 from gtsam_mamd.graph.edges import Edge
 from gtsam_mamd.prior import make_prior
 from gtsam_mamd.server import PairCache, fuse
@@ -156,30 +157,6 @@ def test_cache_serves_pairs_in_either_order():
     assert cache.get(("a", 0), ("c", 1), 0, 1, "inter") is None
 
 
-def _overlap(kf_a, kf_b) -> float:
-    """Fraction of b's depth pixels seen by a at a consistent depth (ground truth)."""
-    ea, eb = kf_a.frame.encoding.arrays, kf_b.frame.encoding.arrays
-    return depth_overlap(ea["depth"], ea["T_wc_gt"], kf_a.frame.camera, eb["depth"], eb["T_wc_gt"], kf_b.frame.camera,
-                         rel_tol=0.05)
-
-
-def _wrong_pairs(result, n: int, seed: int = 0) -> list[tuple[int, int]]:
-    """n inter-agent keyframe pairs that do not overlap at all (ground truth) and were no candidates."""
-    buf = result.buffer
-    proposed = {v.candidate.key for v in result.verified}
-    rng = np.random.default_rng(seed)
-    gids = sorted(buf.keyframes)
-    out: list[tuple[int, int]] = []
-    while len(out) < n:
-        i, j = sorted(int(g) for g in rng.choice(gids, 2, replace=False))
-        if buf.agent_of[i] == buf.agent_of[j] or (i, j) in out or (i, j) in proposed:
-            continue
-        ki, kj = buf.keyframes[i], buf.keyframes[j]
-        if max(_overlap(ki, kj), _overlap(kj, ki)) == 0.0:
-            out.append((i, j))
-    return out
-
-
 @pytest.mark.parametrize("stage", ["alignment", "robust"])
 def test_wrong_inter_agent_loops_are_rejected(clean, cfg, prior, gts, synth_submaps, tmp_path, stage):
     """20 % wrong inter-agent candidates: half decoded honestly, half forged to pass verification
@@ -188,7 +165,8 @@ def test_wrong_inter_agent_loops_are_rejected(clean, cfg, prior, gts, synth_subm
     result, cache, out = clean
     buf = result.buffer
     true_inter = [v.edge for v in result.verified if v.accepted and v.candidate.kind == "inter"]
-    wrong = _wrong_pairs(result, int(round(0.2 * len(true_inter))))
+    proposed = {v.candidate.key for v in result.verified}
+    wrong = forged_edges.wrong_pairs(buf.keyframes, buf.agent_of, int(round(0.2 * len(true_inter))), exclude=proposed)
     forged = wrong[: len(wrong) // 2]
     cache = cache.copy()  # the forged matches must not leak into the other tests
     for (i, j), e in zip(forged, true_inter):
@@ -209,6 +187,57 @@ def test_wrong_inter_agent_loops_are_rejected(clean, cfg, prior, gts, synth_subm
     assert sum(c["rejected"] for c in bad.report["loops"].values()) >= len(forged)
     clean_ate, bad_ate = _joint(out, gts).rmse, _joint(tmp_path, gts).rmse
     assert bad_ate <= 1.1 * clean_ate, f"ATE {bad_ate:.4f} m with wrong loops, {clean_ate:.4f} m without"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["scattered", "consistent_group", "intra_agent"])
+def test_forged_loops_half_as_many_as_true_ones_are_rejected(clean, cfg, prior, gts, synth_submaps, tmp_path, case):
+    """Forged, verification-passing loops numbering 50 % of the true ones (eval/forged.py):
+    ``scattered`` (true matches pasted onto random non-overlapping inter-agent pairs),
+    ``consistent_group`` (all of agent 3's forged edges from one wrong agent transform: 60 deg about
+    the vertical and 1 m off), ``intra_agent`` (wrong loop closures inside agent 2's own submap,
+    half as many as the true intra-agent loops of all agents). Each is rejected, by the stage the
+    report names, and the joint ATE stays within 10 % of the clean fusion's."""
+    result, cache, out = clean
+    buf = result.buffer
+    proposed = {v.candidate.key for v in result.verified}
+    true = {k: [v.edge for v in result.verified if v.accepted and v.candidate.kind == k] for k in ("inter", "loop")}
+    urls = [synth_submaps[a] for a in AGENTS]
+    if case == "scattered":
+        n = int(round(0.5 * len(true["inter"])))
+        pairs = forged_edges.wrong_pairs(buf.keyframes, buf.agent_of, n, seed=1, exclude=proposed)
+        forged = [forged_edges.pasted(i, j, e, "inter") for (i, j), e in zip(pairs, itertools.cycle(true["inter"]))]
+    elif case == "consistent_group":
+        n = int(round(0.5 * len(true["inter"])))
+        centre = np.mean([kf.frame.encoding.arrays["T_wc_gt"][:3, 3] for kf in buf.keyframes.values()], 0) * [1, 1, 0]
+        E = forged_edges.vertical_rotation(60.0, [1.0, 0.0, 0.0], centre)
+        forged = forged_edges.aliased_group(buf.keyframes, buf.agent_of, 2, E, n, 0.12, proposed)
+        assert len(forged) == n and all(2 in (buf.agent_of[e.i], buf.agent_of[e.j]) for e in forged)
+    else:
+        n = int(round(0.5 * len(true["loop"])))
+        pairs = forged_edges.wrong_pairs(buf.keyframes, buf.agent_of, n, seed=1, same_agent=1, exclude=proposed)
+        forged = [forged_edges.pasted(i, j, e, "loop") for (i, j), e in zip(pairs, itertools.cycle(true["inter"]))]
+        data = read_submap(synth_submaps[AGENTS[1]])
+        wrong_loops = [{"i": buf.key_of[e.i][1], "j": buf.key_of[e.j][1], "kind": "loop"} for e in forged]
+        urls[1] = tmp_path / "agent2_with_wrong_loops"
+        write_submap(urls[1], dataclasses.replace(data, edges=data.edges + wrong_loops))
+    cache = cache.copy()  # the forged matches must not leak into the other tests
+    keys = [(buf.key_of[e.i], buf.key_of[e.j]) for e in forged]
+    for key, e in zip(keys, forged):
+        cache.put(*key, e)
+    bad = fuse(urls, tmp_path / "out", prior, cfg, cache=cache, extra_candidates=keys if case != "intra_agent" else ())
+    records = {(tuple(r["i"]), tuple(r["j"])): r for r in bad.report["edges"]}
+    listed = {(tuple(r["i"]), tuple(r["j"])): r["status"] for r in bad.report["rejected_edges"]}
+    stage = "rejected_robust" if case == "intra_agent" else "rejected_alignment"
+    for key in keys:
+        rec = records[key]
+        assert rec["match_frac"] >= cfg.server.min_match_frac, rec  # it passed verification
+        assert rec["source"] == ("agent" if case == "intra_agent" else "injected"), rec
+        assert rec["status"] == stage and listed[key] == stage, rec
+    scores = forged_edges.rejection_scores(bad.report, keys)
+    assert scores["recall"] == 1.0 and scores["forged"] == n, scores
+    clean_ate, bad_ate = _joint(out, gts).rmse, _joint(tmp_path / "out", gts).rmse
+    assert bad_ate <= 1.1 * clean_ate, f"{case}: ATE {bad_ate:.4f} m with {n} forged loops, {clean_ate:.4f} m without"
 
 
 def _moved_submap(src: Path, dst: str, name: str, offset: np.ndarray) -> str:
@@ -249,14 +278,20 @@ def test_corrupted_and_missing_submaps_are_skipped(clean, cfg, prior, gts, synth
     blob[len(blob) // 2] ^= 0xFF
     target.write_bytes(bytes(blob))
     missing = tmp_path / "never_published"
+    # untrusted: a manifest whose payload is another agent's, by path traversal
+    thief = shutil.copytree(synth_submaps["synth_agent2"], tmp_path / "thief")
+    manifest = json.loads((thief / "manifest.json").read_text())
+    manifest["payload"] = f"../{synth_submaps['synth_agent2'].name}/{manifest['payload']}"
+    (thief / "manifest.json").write_text(json.dumps(manifest))
     out = tmp_path / "out"
-    result = fuse([synth_submaps["synth_agent1"], bad, missing, synth_submaps["synth_agent3"]], out, prior, cfg,
+    result = fuse([synth_submaps["synth_agent1"], bad, missing, thief, synth_submaps["synth_agent3"]], out, prior, cfg,
                   cache=cache)
     skipped = {s["url"]: s["reason"] for s in result.report["skipped"]}
     assert "corrupted (checksum mismatch)" in skipped[str(bad)] and "keyframes.npz" in skipped[str(bad)]
     assert "no such submap directory" in skipped[str(missing)]
+    assert "refused file name" in skipped[str(thief)] and str(thief) in skipped[str(thief)]
     assert [a["name"] for a in result.report["agents"]] == ["synth_agent1", "synth_agent3"]
-    assert result.summary.count("skipped:") == 2
+    assert result.summary.count("skipped:") == 3
     two = {k: gts[k] for k in ("synth_agent1", "synth_agent3")}
     assert _joint(out, two).rmse <= 0.02 * _scene_size(two.values())
 

@@ -68,7 +68,7 @@ def aliased(kf_i: Keyframe, kf_j: Keyframe, E_w: np.ndarray, kind: str = "inter"
 
     def tensors(m, ok):
         return (torch.as_tensor(m, dtype=torch.int32), torch.as_tensor(ok),
-                torch.as_tensor(np.where(ok, Q, 0.0), dtype=torch.float16))
+                torch.as_tensor(np.where(ok, Q, 0.0), dtype=torch.float32))
 
     idx_i2j, valid_j, Q_j = tensors(m_i2j, ok_j)
     idx_j2i, valid_i, Q_i = tensors(m_j2i, ok_i)

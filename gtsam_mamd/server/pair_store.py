@@ -13,6 +13,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import zipfile
 from typing import Optional, Union
 
 import numpy as np
@@ -56,7 +57,7 @@ class PersistentPairCache(PairCache):
                 key_j = (str(z["agent_j"]), int(z["kf_j"]))
                 arrays = {k: torch.as_tensor(z[k], device=self.device) for k in _FIELDS}
                 kind = str(z["kind"])
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             return  # unreadable: decoded again when needed
         super().put(key_i, key_j, Edge(-1, -1, **arrays, kind=kind))
         self.loaded += 1

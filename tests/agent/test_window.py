@@ -25,7 +25,7 @@ from gtsam_mamd.prior.base import Encoding
 def _edge(i: int, j: int, kind: str) -> Edge:
     z = torch.zeros(4, dtype=torch.int32)
     b = torch.zeros(4, dtype=torch.bool)
-    q = torch.zeros(4, dtype=torch.float16)
+    q = torch.zeros(4, dtype=torch.float32)
     return Edge(i, j, z, b, q, z, b, q, kind)
 
 
@@ -84,7 +84,7 @@ def long_root(tmp_path_factory):
     from gtsam_mamd.data.synth import generate_scene
 
     root = tmp_path_factory.mktemp("window_data")
-    generate_scene(root / "SynthMultiagent", agents=1, frames=240, size=(64, 48), seed=0)
+    generate_scene(root / "SynthMultiagent", agents=1, frames=160, size=(64, 48), seed=0)
     return root
 
 

@@ -76,7 +76,7 @@ class _Scene:
         idx_j2i[rows[i]] = torch.as_tensor(rows[j], dtype=torch.int32)
         valid_j[rows[j]] = True
         valid_i[rows[i]] = True
-        Q = torch.ones(H * W, dtype=torch.float16)
+        Q = torch.ones(H * W, dtype=torch.float32)
         return Edge(i, j, idx_i2j, valid_j, Q, idx_j2i, valid_i, Q, "inter")
 
 

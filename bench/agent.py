@@ -9,7 +9,9 @@ the encoder tokens in fp16 and the rows of the retrieval tokens among them. Goal
     python bench/agent.py [--quick] [--priors simulated rgbd]
 
 ``--long`` measures long runs instead: one synthetic agent over 3000 frames at 64x48 (``--quick``:
-600) with the ``simulated`` prior, once with the windowed solve (``local_opt.window`` W and
+480) with the ``simulated`` prior, its 120-frame path played forwards and backwards again and again
+(the synthetic paths are fixed, so a long run is a long stay in one room: new keyframes on every
+pass, and loops to old ones that retrieval proposes), once with the windowed solve (``local_opt.window`` W and
 ``full_every`` M, the defaults unless ``--window``/``--full-every``) and once solving the whole graph
 at every keyframe (W = 0), each in its own process. It prints, side by side, the solve time per
 keyframe against the keyframe count (median per bin of keyframes), the resident memory against the
@@ -21,6 +23,7 @@ frame count and the peak, the keyframes whose payloads were offloaded, and both 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import resource
 import subprocess
@@ -89,7 +92,7 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * resource.getpagesize() / MB
 
 
-def long_child(data_root: str, size: int, window: int, full_every: int) -> dict:
+def long_child(data_root: str, size: int, window: int, full_every: int, frames: int) -> dict:
     """One long agent run in this process: per-keyframe solve seconds, RSS against frames, ATE."""
     import time
 
@@ -110,18 +113,23 @@ def long_child(data_root: str, size: int, window: int, full_every: int) -> dict:
     timer = StageTimer()
     slam = AgentSLAM(make_prior("simulated", device="cpu"), cfg, 0, timer)
     solve_s, rss = [], []
+    path = [f for f, _ in network_frames(seq, cfg)]
+    dt = float(np.median(np.diff([f.timestamp for f in path])))
+    order = [k for p in range(frames // len(path) + 1) for k in (range(len(path)) if p % 2 == 0
+                                                                    else range(len(path) - 1, -1, -1))][:frames]
     t0 = time.perf_counter()
-    for n, (frame, _) in enumerate(network_frames(seq, cfg), start=1):
+    for n, k in enumerate(order, start=1):
+        frame = dataclasses.replace(path[k], index=n - 1, timestamp=(n - 1) * dt, encoding=None)
         kfs, before = len(slam.keyframes), timer.seconds["graph"]
         slam.process(frame)
         if len(slam.keyframes) > kfs and kfs:
             solve_s.append([len(slam.keyframes), timer.seconds["graph"] - before])
-        if n % 100 == 0:
+        if n % max(1, frames // 30) == 0:
             rss.append([n, round(_rss_mb(), 1)])
     slam.finish()
     wall = time.perf_counter() - t0
-    _, ts, poses = slam.frame_poses()
-    gt = Trajectory(*seq.gt_trajectory(), "gt")
+    idx, ts, poses = slam.frame_poses()
+    gt = Trajectory(ts, np.array([path[order[i]].T_wc_gt for i in idx]), "gt")
     return {"window": window, "full_every": full_every, "frames": len(slam.frames), "keyframes": len(slam.keyframes),
             "loop_edges": slam.stats.loop_edges, "lost": slam.stats.lost, "full_solves": slam.stats.full_solves,
             "solves": slam.stats.solves, "graph_s": timer.seconds["graph"], "wall_s": wall,
@@ -146,18 +154,20 @@ def long_main(quick: bool, window: Optional[int], full_every: Optional[int]) -> 
     opt = load_config().local_opt
     W = opt.window if window is None else window
     M = opt.full_every if full_every is None else full_every
-    size, frames = (64, 48), (600 if quick else 3000)
+    size, frames = (64, 48), (480 if quick else 3000)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
-        generate_scene(Path(tmp) / "SynthMultiagent", agents=1, frames=frames, size=size, seed=0)
+        generate_scene(Path(tmp) / "SynthMultiagent", agents=1, frames=120, size=size, seed=0)
         for w, m in ((W, M), (0, 0)):
-            proc = subprocess.run([sys.executable, __file__, "--long-child", tmp, str(size[0]), str(w), str(m)],
+            proc = subprocess.run([sys.executable, __file__, "--long-child", tmp, str(size[0]), str(w), str(m),
+                                   str(frames)],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
                 sys.exit(f"long agent run (window {w}) failed:\n{proc.stderr[-3000:]}")
             runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     win, full = runs
-    print(f"\nsynth_agent1, {size[0]}x{size[1]}, {frames} frames, simulated prior, 1 torch thread; "
+    print(f"\nsynth_agent1, {size[0]}x{size[1]}, {frames} frames (its 120-frame path back and forth), simulated "
+          "prior, 1 torch thread; "
           f"windowed: W={W}, full solve every M={M} keyframes and at the end; full: whole graph at every keyframe")
     print(f"{'':>12}{'KF':>6}{'loops':>7}{'solves':>8}{'full':>6}{'graph s':>9}{'wall s':>8}{'ATE sim3':>10}"
           f"{'peak MB':>9}{'offloaded':>10}")
@@ -193,14 +203,14 @@ def main() -> None:
     ap.add_argument("--window", type=int, default=None, help="--long: W (default: local_opt.window)")
     ap.add_argument("--full-every", type=int, default=None, help="--long: M (default: local_opt.full_every)")
     ap.add_argument("--child", nargs=4, metavar=("PRIOR", "ROOT", "SIZE", "OUT"), help=argparse.SUPPRESS)
-    ap.add_argument("--long-child", nargs=4, metavar=("ROOT", "SIZE", "W", "M"), help=argparse.SUPPRESS)
+    ap.add_argument("--long-child", nargs=5, metavar=("ROOT", "SIZE", "W", "M", "FRAMES"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         print(json.dumps(child(args.child[0], args.child[1], int(args.child[2]), args.child[3])))
         return
     if args.long_child:
-        root, size, w, m = args.long_child
-        print(json.dumps(long_child(root, int(size), int(w), int(m))))
+        root, size, w, m, frames = args.long_child
+        print(json.dumps(long_child(root, int(size), int(w), int(m), int(frames))))
         return
     print_machine()
     if args.long:

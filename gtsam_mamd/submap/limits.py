@@ -140,9 +140,3 @@ def frame_shapes(F: int) -> dict[str, tuple[tuple[int, ...], Optional[str]]]:
     """Shapes of ``frames.npz`` for F frames."""
     return {"frame_index": ((F,), None), "timestamp": ((F,), None), "kf": ((F,), None),
             "T_kf": ((F, 4, 4), "float64"), "status": ((F,), None)}
-
-
-def count(manifest: Mapping, key: str) -> Optional[int]:
-    """The manifest's ``counts[key]`` as an int, or None when it gives none."""
-    value = (manifest.get("counts") or {}).get(key)
-    return None if value is None else int(value)

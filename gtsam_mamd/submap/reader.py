@@ -14,8 +14,8 @@ from typing import Optional, Union
 import numpy as np
 
 from gtsam_mamd.errors import SubmapError
-from gtsam_mamd.submap.format import FORMAT_NAME, FORMAT_VERSION, MANIFEST, SubmapData, sha256
-from gtsam_mamd.submap.limits import ReaderLimits, check_name, count, frame_shapes, keyframe_shapes, load_npz_checked
+from gtsam_mamd.submap.format import MANIFEST, Manifest, SubmapData, sha256
+from gtsam_mamd.submap.limits import ReaderLimits, check_name, frame_shapes, keyframe_shapes, load_npz_checked
 from gtsam_mamd.submap.store import Store
 from retrieval import IndexFileError, KeyframeIndex
 
@@ -23,42 +23,31 @@ _KEYFRAME_KEYS = ("kf_id", "frame_index", "timestamp", "T_wc", "X", "C", "N", "r
 _FRAME_KEYS = ("frame_index", "timestamp", "kf", "T_kf", "status")
 
 
-def read_manifest(url: Union[str, Path]) -> dict:
-    """The manifest of the submap at ``url``, checked for format and version.
+def read_manifest(url: Union[str, Path]) -> Manifest:
+    """The manifest of the submap at ``url``, checked for format, version and safe file names.
 
     Raises:
         SubmapError: no manifest (absent, or an agent that never finished publishing), unreadable
-            JSON, another format, or an unsupported version.
+            JSON, another format, an unsupported version, or a file name that leaves the submap.
     """
     store = Store(url)
     if not store.exists():
         raise SubmapError(f"{store.url}: no such submap directory")
     if not store.exists(MANIFEST):
         raise SubmapError(f"{store.url}: no {MANIFEST}; the agent did not finish publishing this submap")
-    try:
-        manifest = json.loads(store.read_bytes(MANIFEST))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SubmapError(f"{store.url}/{MANIFEST}: not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-        raise SubmapError(f"{store.url}/{MANIFEST}: not a {FORMAT_NAME} manifest")
-    if manifest.get("version") != FORMAT_VERSION:
-        raise SubmapError(f"{store.url}: submap format version {manifest.get('version')!r}; this reader "
-                          f"supports version {FORMAT_VERSION}")
-    files = manifest.get("files", {})
-    if not isinstance(files, dict) or not all(isinstance(v, dict) for v in files.values()):
-        raise SubmapError(f"{store.url}/{MANIFEST}: 'files' is not a mapping of file names to checksums")
-    for rel in files:
+    manifest = Manifest.from_json(store.read_bytes(MANIFEST), store.url_of(MANIFEST))
+    for rel in manifest.files:
         check_name(store.url, rel)
-    if "payload" in manifest:
-        check_name(store.url, manifest["payload"])
+    if manifest.payload is not None:
+        check_name(store.url, manifest.payload)
     return manifest
 
 
-def _checked(store: Store, manifest: dict, rel: str, limits: ReaderLimits) -> bytes:
-    entry = manifest.get("files", {}).get(rel)
+def _checked(store: Store, manifest: Manifest, rel: str, limits: ReaderLimits) -> bytes:
+    entry = manifest.files.get(rel)
     if entry is None:
         raise SubmapError(f"{store.url}: {rel} is not listed in {MANIFEST}")
-    size = entry.get("bytes")
+    size = entry.bytes
     if not isinstance(size, int) or size < 0:
         raise SubmapError(f"{store.url}: {MANIFEST} gives no byte size for {rel}")
     if size > limits.max_payload_bytes:
@@ -69,16 +58,16 @@ def _checked(store: Store, manifest: dict, rel: str, limits: ReaderLimits) -> by
     blob = store.read_bytes(rel, max_bytes=size)
     if len(blob) < size:
         raise SubmapError(f"{store.url}: {rel} is truncated ({len(blob)} of {size} bytes)")
-    if len(blob) != size or sha256(blob) != entry.get("sha256"):
+    if len(blob) != size or sha256(blob) != entry.sha256:
         raise SubmapError(f"{store.url}: {rel} is corrupted (checksum mismatch)")
     return blob
 
 
-def verify_submap(url: Union[str, Path], limits: Optional[ReaderLimits] = None) -> dict:
+def verify_submap(url: Union[str, Path], limits: Optional[ReaderLimits] = None) -> Manifest:
     """Check every file listed in the manifest against its checksum; returns the manifest."""
     store = Store(url)
     manifest = read_manifest(url)
-    for rel in manifest.get("files", {}):
+    for rel in manifest.files:
         _checked(store, manifest, rel, limits or ReaderLimits())
     return manifest
 
@@ -99,22 +88,19 @@ def read_submap(url: Union[str, Path], load_index: bool = False, limits: Optiona
     limits = limits or ReaderLimits()
     store = Store(url)
     manifest = read_manifest(url)
-    payload = manifest.get("payload")
+    payload = manifest.payload
     if not isinstance(payload, str):
         raise SubmapError(f"{store.url}/{MANIFEST}: no payload folder")
-    camera = manifest.get("camera")
-    try:
-        H, W = (int(camera["height"]), int(camera["width"])) if isinstance(camera, dict) else (None, None)
-    except (KeyError, TypeError, ValueError):
-        raise SubmapError(f"{store.url}/{MANIFEST}: the camera has no valid width and height") from None
+    camera = manifest.camera
+    H, W = (int(camera.height), int(camera.width)) if camera is not None else (None, None)
 
     def keyframe_expectations(headers: dict) -> dict:
         K = headers["kf_id"][0][0] if "kf_id" in headers and len(headers["kf_id"][0]) == 1 else -1
         if K > limits.max_keyframes:
             raise SubmapError(f"{store.url}: {K} keyframes, over the limit of {limits.max_keyframes} "
                               "(server.max_submap_keyframes)")
-        listed = count(manifest, "keyframes")
-        if listed is not None and K != listed:
+        listed = manifest.counts.keyframes  # 0: not counted (manifests written by tools, not agents)
+        if listed and K != listed:
             raise SubmapError(f"{store.url}: keyframes.npz holds {K} keyframes, the manifest counts {listed}")
         want = keyframe_shapes(K, H if H is not None else -1, W if W is not None else -1)
         if H is None:  # no camera: the image size is checked later, as unusable
@@ -205,9 +191,9 @@ def _retrieval(store: Store, enc: dict, encodings: dict, K: int):
     return [flat[offsets[k]:offsets[k + 1]].astype(np.float32) for k in range(K)], None
 
 
-def _load_index(store: Store, manifest: dict, payload: str, limits: ReaderLimits) -> KeyframeIndex:
+def _load_index(store: Store, manifest: Manifest, payload: str, limits: ReaderLimits) -> KeyframeIndex:
     prefix = f"{payload}/retrieval/"
-    rels = [rel for rel in manifest.get("files", {}) if rel.startswith(prefix)]
+    rels = [rel for rel in manifest.files if rel.startswith(prefix)]
     if not rels:
         raise SubmapError(f"{store.url}: no retrieval index in the payload")
     with tempfile.TemporaryDirectory() as tmp:

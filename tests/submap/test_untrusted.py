@@ -15,7 +15,10 @@ import pytest
 from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.prior import make_prior
 from gtsam_mamd.server.buffer import load_buffer
-from gtsam_mamd.submap.format import MANIFEST, STATUS_CODES, SubmapData, sha256
+from gtsam_mamd.config import load_config
+from gtsam_mamd.data.camera import Camera
+from gtsam_mamd.frontend.residual import ResidualModel
+from gtsam_mamd.submap.format import MANIFEST, STATUS_CODES, AgentInfo, Manifest, PriorInfo, RunCounts, SubmapData, sha256
 from gtsam_mamd.submap.limits import ReaderLimits
 from gtsam_mamd.submap.reader import read_submap, verify_submap
 from gtsam_mamd.submap.store import npz_bytes
@@ -28,10 +31,10 @@ def _data(name: str) -> SubmapData:
     rng = np.random.default_rng(0)
     T = np.tile(np.eye(4), (K, 1, 1))
     T[:, 0, 3] = np.arange(K) * 0.1
-    camera = {"width": W, "height": H, "fx": 10.0, "fy": 10.0, "cx": W / 2, "cy": H / 2, "dist": []}
+    camera = Camera(W, H, 10.0, 10.0, W / 2, H / 2)
     return SubmapData(
-        manifest={"agent": {"id": 0, "name": name}, "prior": {"name": "simulated"}, "camera": camera,
-                  "complete": True, "counts": {"frames": K, "keyframes": K}},
+        manifest=Manifest(agent=AgentInfo(0, name), prior=PriorInfo("simulated"), camera=camera,
+                          counts=RunCounts(frames=K, keyframes=K)),
         kf_id=np.arange(K), frame_index=np.arange(K), timestamp=np.arange(K) * 0.1, T_wc=T,
         X=rng.normal(size=(K, H, W, 3)).astype(np.float16), C=np.ones((K, H, W), np.float16),
         N=np.ones(K, np.int32), rgb=np.zeros((K, H, W, 3), np.uint8),
@@ -205,7 +208,8 @@ def test_the_buffer_skips_each_bad_submap_and_loads_the_others(tmp_path):
     bad["truncated"] = shutil.copytree(good[1], tmp_path / "truncated")
     rel = _payload(bad["truncated"], "encodings.npz")
     (bad["truncated"] / rel).write_bytes((bad["truncated"] / rel).read_bytes()[:100])
-    buf = load_buffer([good[0], *bad.values(), good[1]], make_prior("simulated", device="cpu"))
+    prior, cfg = make_prior("simulated", device="cpu"), load_config()
+    buf = load_buffer([good[0], *bad.values(), good[1]], prior, ResidualModel.resolve(cfg, prior), cfg.retrieval.method)
     assert [a.url for a in buf.agents] == [str(good[0]), str(good[1])]
     assert len(buf) == 2 * K
     reasons = {s.url: s.reason for s in buf.skipped}

@@ -107,6 +107,8 @@ local_opt:
   pixel_border: -10
   depth_eps: 1.0e-6
   pixel_stride: 1
+  window: 12  # windowed solve: last W keyframes and their loop neighbours free (0: whole graph)
+  full_every: 25  # whole graph every M keyframes and at the end
 
 retrieval:
   k: 3
@@ -147,6 +149,7 @@ server:
   align_inlier_rel: 0.05
   align_iterations: 300
   align_min_inliers: 0.3
+  align_hypotheses: 3  # per agent pair, chosen jointly (PCM-style); 1: one RANSAC consensus per pair
   robust_iters: 4
   min_inlier_frac: 0.3
   mad_k: 3.0
@@ -154,6 +157,8 @@ server:
   map_conf: 1.5
   map_stride: 1
   color_by_agent: false
+  max_submap_keyframes: 100000  # untrusted submaps: more keyframes are refused
+  max_payload_bytes: 2147483648  # untrusted submaps: larger payload files (or npz members) are refused
 
 kernels:
   backend: auto  # auto: compiled CPU kernels (numba, the `fast` extra) when installed; torch: always torch

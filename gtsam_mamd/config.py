@@ -111,6 +111,12 @@ class LocalOptConfig:
     depth_eps: float = 1e-6
     #: Pixel stride of the matches that enter the graph (1 = every pixel, as MASt3R-SLAM).
     pixel_stride: int = 1
+    #: Windowed solve: after a new keyframe only the last ``window`` keyframes and their loop
+    #: neighbours are free, the keyframes they connect to are fixed, the rest left out (0: always
+    #: the whole graph). Default from bench/agent.py --long.
+    window: int = 12
+    #: With a window, the whole graph is solved every ``full_every`` keyframes and at the end (0: only at the end).
+    full_every: int = 25
 
 
 @dataclass
@@ -188,6 +194,9 @@ class ServerConfig:
     align_iterations: int = 300
     #: An inter-agent edge is rejected when fewer of its points fit its agent pair's consensus.
     align_min_inliers: float = 0.3
+    #: Alignment hypotheses per agent pair, chosen jointly by the edges they explain (server/consistency.py,
+    #: against consistent groups of false loops); 1: one RANSAC consensus per pair (server/align.py).
+    align_hypotheses: int = 3
     #: Rounds of graduated down-weighting after the global solve.
     robust_iters: int = 4
     #: Loop/inter edges with a smaller consistency after a solve are outliers, whatever the others do.
@@ -202,6 +211,10 @@ class ServerConfig:
     map_stride: int = 1
     #: Colour map.ply by agent instead of the images' colours.
     color_by_agent: bool = False
+    #: Submaps are untrusted: one with more keyframes than this is refused.
+    max_submap_keyframes: int = 100_000
+    #: Submaps are untrusted: a payload file (or an npz member, uncompressed) larger than this is refused.
+    max_payload_bytes: int = 2 ** 31
 
 
 @dataclass(frozen=True)

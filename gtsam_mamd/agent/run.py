@@ -44,8 +44,10 @@ def submap_from_slam(slam: AgentSLAM, manifest: Manifest, point_dtype: type = np
     """The agent's state as plain submap arrays.
 
     ``point_dtype``: storage type of the canonical pointmaps ``X`` and confidences ``C`` (float16,
-    the submap format's; ``bench/precision.py`` compares float32).
+    the submap format's; ``bench/precision.py`` compares float32). Every keyframe's payload is
+    brought back for it (see :mod:`gtsam_mamd.agent.payloads`).
     """
+    slam.payloads.require_all()
     kfs = slam.keyframes
     enc_keys = sorted(kfs[0].frame.encoding.arrays) if kfs else []
     frames = slam.frames
@@ -142,6 +144,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
                                   seq.camera, complete, init_from_gt)
         with timer.stage("io"):
             write_submap(out, submap_from_slam(slam, manifest))
+        slam.release_inactive()
         return manifest
 
     frames = network_frames(seq, cfg)
@@ -162,6 +165,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
             on_frame(net.index)
     if bar is not None:
         bar.close()
+    slam.finish()
     if viz is not None and viz.enabled:
         with timer.stage("viz"):
             viz.agent_done(spec.name, slam, seq)

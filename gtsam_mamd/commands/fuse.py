@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="decode and match the candidate edges as Ray tasks on this cluster (auto, ray://host:10001, "
                         "or 'local'); without it server.edge_workers local processes do")
     add_viz_options(p)
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="keep every decoded keyframe pair in DIR (a path or fsspec URL), so that a restarted fuse "
+                        "decodes none again (default with --watch: OUT/pair_cache; without: no cache kept)")
     p.set_defaults(func=cmd_fuse)
 
 
@@ -77,7 +80,14 @@ def _fuse(args: argparse.Namespace, viz) -> int:
         cfg.server.edge_ray = args.ray
     if prior.capabilities.simulated:
         print("fuse: prior 'simulated' fabricates network outputs from ground truth (a test tool)", file=sys.stderr)
+    cache_url = args.cache or (f"{args.out.rstrip('/')}/pair_cache" if args.watch else None)
+    cache = None
+    if cache_url is not None:
+        from gtsam_mamd.server.pair_store import PersistentPairCache
+
+        cache = PersistentPairCache(cache_url, device=prior.device)
     if args.watch:
+        from gtsam_mamd.server.fuse import read_published
         from gtsam_mamd.server.watch import watch
 
         def report(rnd, result) -> None:
@@ -89,14 +99,17 @@ def _fuse(args: argparse.Namespace, viz) -> int:
 
         done: list = []
         rounds = watch(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin, poll_s=args.poll,
-                       timeout_s=args.timeout, on_round=report)
+                       timeout_s=args.timeout, on_round=report, cache=cache)
+        if not rounds and read_published(args.out) is not None:
+            print(f"fuse --watch: {args.out} is up to date with every submap (resumed)")
+            return 0
         if not rounds:
             print(f"fuse --watch: no submap was published at {', '.join(args.agents)} before the timeout",
                   file=sys.stderr)
             return 1
         print(f"fuse --watch: {len(rounds)} fusion rounds -> {args.out}")
         return 0
-    result = fuse(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin)
+    result = fuse(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin, cache=cache)
     viz.fused(args.out)
     print(result.summary)
     return 0

@@ -27,6 +27,7 @@ from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.submap.format import Manifest, SubmapData
+from gtsam_mamd.submap.limits import ReaderLimits
 from gtsam_mamd.submap.reader import read_submap
 
 #: (agent name, keyframe id): a keyframe's identity across runs of the server.
@@ -154,7 +155,7 @@ def _keyframes(data: SubmapData, name: str, prior: PointmapPrior, first_gid: int
 
 
 def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior, model: ResidualModel,
-                retrieval_method: str) -> GlobalBuffer:
+                retrieval_method: str, limits: Optional[ReaderLimits] = None) -> GlobalBuffer:
     """Read every submap into one global keyframe buffer.
 
     Args:
@@ -162,6 +163,7 @@ def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior, m
         prior: the prior that will decode pairs.
         model, retrieval_method: the server's residual model and retrieval method; submaps made
             otherwise (or with another prior, or another image size than the first) are skipped.
+        limits: what one (untrusted) submap may make the reader load.
 
     Returns:
         the buffer; unusable submaps are listed in ``skipped`` with the reason, never raised.
@@ -171,7 +173,7 @@ def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior, m
     for raw in urls:
         url = os.fspath(raw)
         try:
-            data = read_submap(url)
+            data = read_submap(url, limits=limits)
             size = buf.agents[0].data.manifest.camera.size if buf.agents else None
             check_compatible(data.manifest, url, prior, model, retrieval_method, size)
             _check_usable(data, url)

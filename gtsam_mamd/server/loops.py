@@ -220,14 +220,19 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
     if prior.capabilities.needs_pose_guess:
         guesses = [sim3.relative(buf.keyframes[c.i].T_wc, buf.keyframes[c.j].T_wc) if c.kind == EdgeKind.SEQUENTIAL
                    else None for c in todo]
-    pairs = [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in todo]
-    new = match_pairs_parallel(prior, pairs, cfg.local_opt.Q_conf, cfg.matching, guesses, [c.kind for c in todo],
-                               max(1, cfg.server.batch), edge_workers(cfg.server, len(pairs), prior),
-                               cfg.server.edge_ray)
-    for c, e in zip(todo, new):
-        cache.put(buf.key_of[c.i], buf.key_of[c.j], e)
-        cache.decoded += 1
-        edges[c.key] = e
+    batch = max(1, cfg.server.batch)
+    workers = edge_workers(cfg.server, len(todo), prior)
+    step = batch * workers
+    for start in range(0, len(todo), step):  # into the cache chunk by chunk: a killed run keeps what it did
+        chunk = todo[start:start + step]
+        new = match_pairs_parallel(prior, [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in chunk],
+                                   cfg.local_opt.Q_conf, cfg.matching,
+                                   None if guesses is None else guesses[start:start + step], [c.kind for c in chunk],
+                                   batch, workers, cfg.server.edge_ray)
+        for c, e in zip(chunk, new):
+            cache.put(buf.key_of[c.i], buf.key_of[c.j], e)
+            cache.decoded += 1
+            edges[c.key] = e
     out = []
     for c in candidates:
         e = edges[c.key]

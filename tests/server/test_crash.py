@@ -30,14 +30,14 @@ RUNNER = textwrap.dedent("""
         os.kill(os.getpid(), signal.SIGKILL)
     if point == "edges":
         import gtsam_mamd.server.loops as loops
-        match, calls = loops.match_pairs, []
+        match, calls = loops.match_pairs_parallel, []
         def counted(*a, **k):
             calls.append(1)
             return die() if len(calls) > after else match(*a, **k)
-        loops.match_pairs = counted
+        loops.match_pairs_parallel = counted
     elif point == "graph":
-        import gtsam_mamd.server.fuse as fuse
-        fuse.robust_optimize = die
+        import importlib
+        importlib.import_module("gtsam_mamd.server.fuse").robust_optimize = die  # the module, not the function
     elif point == "output":
         from gtsam_mamd.submap.store import Store
         write = Store.write_bytes

@@ -13,6 +13,7 @@ from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.graph.edges import match_pairs
 from gtsam_mamd.prior import make_prior
+from gtsam_mamd.prior.retrieval_method import choose
 from gtsam_mamd.server.buffer import load_buffer
 from gtsam_mamd.server.loops import PairCache, build_index, propose, verify
 from gtsam_mamd.server.parallel import edge_workers, match_pairs_parallel
@@ -62,7 +63,7 @@ def test_verify_in_parallel_equals_serial_and_keeps_the_cache(synth_submaps):
     prior = make_prior("simulated", device="cpu")
     cfg = load_config(overrides=SYNTH_OVERRIDES)
     buf = load_buffer([synth_submaps[a] for a in ("synth_agent1", "synth_agent2")], prior,
-                      ResidualModel.resolve(cfg, prior), cfg.retrieval.method)
+                      ResidualModel.resolve(cfg, prior), choose(prior, cfg.retrieval.method, encodes=False).method)
     candidates = propose(buf, cfg.server, prior.retrieval_threshold(cfg.server.min_score),
                          build_index(buf, cfg.retrieval.index))
     serial = verify(buf, candidates, prior, cfg, PairCache())

@@ -29,7 +29,8 @@ def truncated(data: SubmapData, n: int) -> SubmapData:
     f = data.frames
     rows = np.isin(f["kf"], list(kept) + [-1]) & (f["frame_index"] < stop)
     return dataclasses.replace(
-        data, manifest=dataclasses.replace(data.manifest, complete=False),
+        data, manifest=dataclasses.replace(data.manifest, complete=False,
+                                           counts=dataclasses.replace(data.manifest.counts, keyframes=n)),
         **{k: v[:n] for k, v in data.keyframe_arrays().items()},
         encodings={k: v[:n] for k, v in data.encodings.items()}, retrieval=data.retrieval[:n],
         frames={k: v[rows] for k, v in f.items()}, edges=[e for e in data.edges if {e["i"], e["j"]} <= kept],

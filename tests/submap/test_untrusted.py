@@ -14,6 +14,7 @@ import pytest
 
 from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.prior import make_prior
+from gtsam_mamd.prior.retrieval_method import choose
 from gtsam_mamd.server.buffer import load_buffer
 from gtsam_mamd.config import load_config
 from gtsam_mamd.data.camera import Camera
@@ -209,7 +210,8 @@ def test_the_buffer_skips_each_bad_submap_and_loads_the_others(tmp_path):
     rel = _payload(bad["truncated"], "encodings.npz")
     (bad["truncated"] / rel).write_bytes((bad["truncated"] / rel).read_bytes()[:100])
     prior, cfg = make_prior("simulated", device="cpu"), load_config()
-    buf = load_buffer([good[0], *bad.values(), good[1]], prior, ResidualModel.resolve(cfg, prior), cfg.retrieval.method)
+    buf = load_buffer([good[0], *bad.values(), good[1]], prior, ResidualModel.resolve(cfg, prior),
+                      choose(prior, cfg.retrieval.method, encodes=False).method)
     assert [a.url for a in buf.agents] == [str(good[0]), str(good[1])]
     assert len(buf) == 2 * K
     reasons = {s.url: s.reason for s in buf.skipped}

@@ -35,6 +35,11 @@ FilteringMode = Literal["weighted_pointmap", "weighted_spherical", "best_score",
 RETRIEVAL_METHOD = "trainingfree-fallback"
 #: Pixels without a depth (rgbd) or a surface (simulated) are placed this far along their ray (metres).
 FAR_DEPTH = 10.0
+#: Keys that earlier versions wrote and this one no longer has (dotted key: why). A recorded config
+#: (a manifest's) drops them; a user's file or override naming one is an error that says so.
+RETIRED_KEYS = {
+    "dataset.img_downsample": "it was read but never used (the network resolution is dataset.img_size)",
+}
 
 
 @dataclass
@@ -414,13 +419,17 @@ class Config:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict, where: str = "config") -> "Config":
+    def from_dict(cls, data: dict, where: str = "config", recorded: bool = False) -> "Config":
         """The configuration that :meth:`to_dict` wrote (missing keys keep their defaults).
+
+        Args:
+            recorded: the mapping was written by a run (a manifest's ``config``), possibly by an
+                earlier version: its :data:`RETIRED_KEYS` are dropped instead of refused.
 
         Raises:
             ConfigError: an unknown key or a bad value, named with ``where``.
         """
-        return _apply(cls(), data, where)
+        return _apply(cls(), data, where, recorded=recorded)
 
 
 def _coerce(value: Any, typ: Any, where: str) -> Any:
@@ -463,20 +472,26 @@ def _coerce(value: Any, typ: Any, where: str) -> Any:
     return value
 
 
-def _apply(obj: Any, data: dict, where: str) -> Any:
+def _apply(obj: Any, data: dict, where: str, path: str = "", recorded: bool = False) -> Any:
     """A copy of the dataclass ``obj`` with the mapping ``data`` written in recursively, checking names
-    and types (frozen sections are rebuilt, so their ``__post_init__`` checks run)."""
+    and types (frozen sections are rebuilt, so their ``__post_init__`` checks run). ``path`` is the
+    dotted key of ``obj`` in the whole config; ``recorded`` drops :data:`RETIRED_KEYS`."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping, got {data!r}")
     hints = get_type_hints(type(obj))
     names = [f.name for f in dataclasses.fields(obj)]
     changes = {}
     for key, value in data.items():
+        dotted = f"{path}.{key}" if path else key
+        if key not in names and dotted in RETIRED_KEYS:
+            if recorded:
+                continue
+            raise ConfigError(f"{where}: '{dotted}' was removed ({RETIRED_KEYS[dotted]}); delete it")
         if key not in names:
             raise ConfigError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(names))})")
         current = getattr(obj, key)
         if dataclasses.is_dataclass(current):
-            changes[key] = _apply(current, value, f"{where}.{key}")
+            changes[key] = _apply(current, value, f"{where}.{key}", dotted, recorded)
         else:
             changes[key] = _coerce(value, hints[key], f"{where}.{key}")
     try:

@@ -91,6 +91,18 @@ def test_from_dict_round_trips_and_checks():
         Config.from_dict({"tracking": {"x": 1}}, where="manifest.json: config")
 
 
+def test_retired_keys_are_dropped_from_recorded_configs_and_refused_elsewhere():
+    old = Config().to_dict()
+    old["dataset"]["img_downsample"] = 1
+    assert Config.from_dict(old, recorded=True) == Config()
+    with pytest.raises(ConfigError, match=r"'dataset.img_downsample' was removed .*delete it"):
+        Config.from_dict(old)
+    with pytest.raises(ConfigError, match=r"override 'dataset.img_downsample=2'.*'dataset.img_downsample' was removed"):
+        apply_overrides(Config(), ["dataset.img_downsample=2"])
+    with pytest.raises(ConfigError, match=r"unknown key 'img_downsample'"):  # retired only where it was
+        Config.from_dict({"tracking": {"img_downsample": 1}}, recorded=True)
+
+
 def test_prior_flags_become_overrides_with_any_path():
     flags = prior_overrides("mast3r", checkpoint="/ckpt/a: b.pth", device="cuda:1", seed=3)
     cfg = load_config(overrides=flags)

@@ -217,7 +217,7 @@ def _build(cls: type, doc: Any, where: str) -> Any:
         elif typ is Camera:
             kwargs[f.name] = Camera.from_dict(value)
         elif typ is Config:
-            kwargs[f.name] = Config.from_dict(value, where=f"{where}: config")
+            kwargs[f.name] = Config.from_dict(value, where=f"{where}: config", recorded=True)
         elif dataclasses.is_dataclass(typ):
             kwargs[f.name] = _build(typ, value, f"{where}: {f.name}")
         elif get_origin(typ) is dict and get_args(typ)[1] is FileEntry:

@@ -49,3 +49,5 @@ def test_older_manifests_take_defaults_and_unknown_fields_are_ignored():
     assert m.fix_scale, "without a recorded fix_scale: config null -> the prior is metric"
     old["config"]["fix_scale"] = False
     assert not Manifest.from_dict(old).fix_scale
+    old["config"]["dataset"] = {"img_size": 256, "img_downsample": 1}  # a key later versions retired
+    assert Manifest.from_dict(old).config.dataset.img_size == 256

@@ -2,7 +2,9 @@
 
 A keyframe's payload is what only matching and the graph read: its canonical pointmap (``X``,
 ``C_sum``), its image and its prior encoding (arrays and device tensors); its pose, id and
-retrieval descriptors stay. With the windowed solve (``local_opt.window``), keyframes outside the
+retrieval descriptors stay. An edge's payload is its dense matches (:data:`EDGE_ARRAYS`); it goes
+out with the later of its two keyframes and comes back when a solve uses the edge
+(:meth:`KeyframePayloads.require_edges`), so that neither grows with the run. With the windowed solve (``local_opt.window``), keyframes outside the
 window are inactive until retrieval proposes them as loop candidates, relocalisation matches
 against them, or a whole-graph solve or a publication needs them; the agent then asks for them
 with :meth:`KeyframePayloads.require` and gives them back with :meth:`KeyframePayloads.release`.
@@ -23,25 +25,44 @@ import numpy as np
 import torch
 
 from gtsam_mamd.frontend.keyframes import Keyframe
+from gtsam_mamd.graph.edges import Edge
+
+#: The per-pixel arrays of an :class:`~gtsam_mamd.graph.edges.Edge` (its payload).
+EDGE_ARRAYS = ("idx_i2j", "valid_j", "Q_j", "idx_j2i", "valid_i", "Q_i")
 
 
 class KeyframePayloads:
-    """The offloaded payloads of one agent's keyframes.
+    """The offloaded payloads of one agent's keyframes and edges.
 
     Args:
         keyframes: the agent's keyframe list (indexed by keyframe id; shared, not copied).
         device: the active device of the pointmaps.
         enabled: offload at all (False: :meth:`release` does nothing).
+        edges: the agent's edge list (append-only; shared, not copied).
     """
 
-    def __init__(self, keyframes: list[Keyframe], device: torch.device, enabled: bool = True):
+    def __init__(self, keyframes: list[Keyframe], device: torch.device, enabled: bool = True,
+                 edges: Optional[list[Edge]] = None):
         self.keyframes = keyframes
+        self.edges = edges if edges is not None else []
         self.device = torch.device(device)
         self.enabled = enabled
         self._away: dict[int, dict] = {}
+        self._edges_away: dict[int, dict] = {}
         self._dir: Optional[tempfile.TemporaryDirectory] = None
         self.offloads = 0
         self.loads = 0
+        self.edge_offloads = 0
+
+    def _path(self, name: str) -> Path:
+        if self._dir is None:
+            self._dir = tempfile.TemporaryDirectory(prefix="mamd-payloads-")
+        return Path(self._dir.name) / name
+
+    @property
+    def resident_edges(self) -> int:
+        """Edges whose matches are in active memory."""
+        return len(self.edges) - len(self._edges_away)
 
     @property
     def resident(self) -> int:
@@ -60,9 +81,7 @@ class KeyframePayloads:
             if self.device.type != "cpu":
                 self._away[k] = {"X": pm.X.half().cpu(), "C_sum": pm.C_sum.half().cpu()}
             else:
-                if self._dir is None:
-                    self._dir = tempfile.TemporaryDirectory(prefix="mamd-payloads-")
-                path = Path(self._dir.name) / f"kf{k}.npz"
+                path = self._path(f"kf{k}.npz")
                 arrays = {"X": pm.X.numpy(), "C_sum": pm.C_sum.numpy(), "rgb": frame.rgb}
                 if enc is not None:
                     arrays.update({f"enc_{name}": a for name, a in enc.arrays.items()})
@@ -75,6 +94,37 @@ class KeyframePayloads:
                 enc.tensors.clear()
             pm.X = pm.C_sum = None
             self.offloads += 1
+        self._release_edges()
+
+    def _release_edges(self) -> None:
+        """Move out the matches of every edge whose two keyframes are both out."""
+        for n, e in enumerate(self.edges):
+            if n in self._edges_away or e.i not in self._away or e.j not in self._away:
+                continue
+            tensors = {a: getattr(e, a) for a in EDGE_ARRAYS}
+            if self.device.type != "cpu":
+                self._edges_away[n] = {a: t.cpu() for a, t in tensors.items()}
+            else:
+                path = self._path(f"edge{n}.npz")
+                np.savez(path, **{a: t.numpy() for a, t in tensors.items()})
+                self._edges_away[n] = {"path": path}
+            for a in EDGE_ARRAYS:
+                setattr(e, a, None)
+            self.edge_offloads += 1
+
+    def require_edges(self, edges: Iterable[Edge]) -> None:
+        """Bring the matches of ``edges`` (members of the edge list) back into active memory."""
+        wanted = {id(e) for e in edges}
+        for n in [n for n in self._edges_away if id(self.edges[n]) in wanted]:
+            away, e = self._edges_away.pop(n), self.edges[n]
+            if "path" not in away:
+                for a in EDGE_ARRAYS:
+                    setattr(e, a, away[a].to(self.device))
+            else:
+                with np.load(away["path"]) as z:
+                    for a in EDGE_ARRAYS:
+                        setattr(e, a, torch.from_numpy(z[a]))
+                away["path"].unlink()
 
     def require(self, ids: Iterable[int]) -> None:
         """Bring the payloads of keyframes ``ids`` back into active memory."""
@@ -97,4 +147,6 @@ class KeyframePayloads:
             self.loads += 1
 
     def require_all(self) -> None:
+        """Bring every keyframe's and edge's payload back."""
         self.require(list(self._away))
+        self.require_edges(self.edges)

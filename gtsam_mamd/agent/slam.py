@@ -120,7 +120,8 @@ class AgentSLAM:
         self._velocity: Optional[np.ndarray] = None
         self._T_w0 = np.eye(4) if T_w0 is None else np.asarray(T_w0, dtype=np.float64)
         self._last_full = True
-        self.payloads = KeyframePayloads(self.keyframes, prior.device, enabled=cfg.local_opt.window > 0)
+        self.payloads = KeyframePayloads(self.keyframes, prior.device, enabled=cfg.local_opt.window > 0,
+                                         edges=self.edges)
         self.retrieval = choose(prior, cfg.retrieval.method, cfg.retrieval.min_thresh)
         announce(self.retrieval)
         self._min_score = self.retrieval.min_score
@@ -279,6 +280,7 @@ class AgentSLAM:
                 else:
                     nodes = [self.keyframes[i] for i in sorted(free | fixed)]
             self.payloads.require(k.id for k in nodes)
+            self.payloads.require_edges(edges)
             sol = optimize_keyframes({kf.id: kf for kf in nodes}, edges, fixed, opt, self.residual)
         for node, T in sol.poses.items():
             if node not in fixed:

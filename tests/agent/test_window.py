@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from gtsam_mamd.agent.payloads import KeyframePayloads
+from gtsam_mamd.agent.payloads import EDGE_ARRAYS, KeyframePayloads
 from gtsam_mamd.agent.slam import AgentSLAM
 from gtsam_mamd.config import load_config
 from gtsam_mamd.data.camera import Camera
@@ -67,6 +67,32 @@ def test_offloaded_payloads_come_back_exactly():
         assert all(np.array_equal(kf.frame.encoding.arrays[k], v) for k, v in arrays.items())
 
 
+def test_offloaded_edges_go_with_both_keyframes_and_come_back_exactly():
+    rng = np.random.default_rng(1)
+    kfs = [_keyframe(k, rng) for k in range(3)]
+    n = 6 * 8
+
+    def edge(i, j):
+        idx = torch.from_numpy(rng.integers(0, n, n).astype(np.int32))
+        return Edge(i, j, idx, torch.rand(n) > 0.5, torch.rand(n), idx.flip(0), torch.rand(n) > 0.5, torch.rand(n))
+
+    edges = [edge(0, 1), edge(1, 2)]
+    before = [{a: getattr(e, a).clone() for a in EDGE_ARRAYS} for e in edges]
+    payloads = KeyframePayloads(kfs, torch.device("cpu"), edges=edges)
+    payloads.release([0])
+    assert payloads.resident_edges == 2, "an edge stays while one of its keyframes is active"
+    payloads.release([1])
+    assert payloads.resident_edges == 1 and edges[0].idx_i2j is None and edges[1].Q_i is not None
+    payloads.require_edges([edges[0]])
+    assert payloads.resident_edges == 2
+    payloads.release([2])
+    assert payloads.resident_edges == 0, "a required edge goes out again with its keyframes"
+    payloads.require_all()
+    assert payloads.resident_edges == 2 and payloads.edge_offloads == 3
+    for e, arrays in zip(edges, before):
+        assert all(torch.equal(getattr(e, a), t) and getattr(e, a).dtype == t.dtype for a, t in arrays.items())
+
+
 def _run(root, window: int, full_every: int) -> tuple[float, AgentSLAM]:
     cfg = load_config(overrides=("dataset.img_size=64", "local_opt.pixel_stride=2", f"local_opt.window={window}",
                                  f"local_opt.full_every={full_every}"))
@@ -95,4 +121,5 @@ def test_windowed_solve_ate_within_10_percent_of_the_full_solve(long_root):
     assert len(slam.keyframes) > 2 * 4, len(slam.keyframes)  # the window was smaller than the graph
     assert slam.stats.full_solves < slam.stats.solves and slam_full.stats.full_solves == slam_full.stats.solves
     assert slam.payloads.offloads > 0 and slam.payloads.resident <= len(slam.keyframes)
+    assert slam.payloads.edge_offloads > 0 and slam.payloads.resident_edges <= len(slam.edges)
     assert windowed <= 1.1 * full, f"windowed ATE {100 * windowed:.2f} cm, full {100 * full:.2f} cm"

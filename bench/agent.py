@@ -11,16 +11,20 @@ size and the ``rgbd`` prior) with and without logging, side by side: frames/s, t
 time (stage ``viz``) and the recording's size. Goal: at most 10 % slower.
 
     python bench/agent.py [--quick] [--priors simulated rgbd] [--viz]
-``--long`` measures long runs instead: one synthetic agent over 3000 frames at 64x48 (``--quick``:
-480) with the ``simulated`` prior, its 120-frame path played forwards and backwards again and again
+``--long`` measures long runs instead: one synthetic agent over 3000 frames at 96x72 (``--quick``:
+480; ``--frames``) with the ``simulated`` prior and ``local_opt.pixel_stride=2``, its 120-frame path played forwards and backwards again and again
 (the synthetic paths are fixed, so a long run is a long stay in one room: new keyframes on every
 pass, and loops to old ones that retrieval proposes), once with the windowed solve (``local_opt.window`` W and
 ``full_every`` M, the defaults unless ``--window``/``--full-every``) and once solving the whole graph
 at every keyframe (W = 0), each in its own process. It prints, side by side, the solve time per
 keyframe against the keyframe count (median per bin of keyframes), the resident memory against the
-frame count and the peak, the keyframes whose payloads were offloaded, and both ATEs.
+frame count and the peak, the keyframes whose payloads were offloaded, and both ATEs. The whole-graph
+run grows with the square of the keyframes; ``--full-frames`` shortens it, and the ATEs are then
+compared online, at that frame, as the poses stood.
 
-    python bench/agent.py --long [--quick] [--window 12] [--full-every 25]
+    python bench/agent.py --long [--quick] [--frames N] [--window 12] [--full-every 25]
+
+``--window`` and ``--full-every`` take several values to sweep every (W, M) pair against the one full run.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ from bench.machine import print_machine  # noqa: E402
 from gtsam_mamd.prior.mast3r.prior import RETRIEVAL_TOKENS  # noqa: E402
 
 MB = 1e6
+#: Frame size of ``--long`` (the simulated prior's ATE is 2-3 cm here, 25 cm at 64x48).
+LONG_SIZE = (96, 72)
 
 
 def mast3r_bytes_per_keyframe(width: int, height: int, retrieval_tokens: int) -> dict[str, float]:
@@ -133,8 +139,9 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * resource.getpagesize() / MB
 
 
-def long_child(data_root: str, size: int, window: int, full_every: int, frames: int) -> dict:
-    """One long agent run in this process: per-keyframe solve seconds, RSS against frames, ATE."""
+def long_child(data_root: str, size: int, window: int, full_every: int, frames: int, ate_at: int) -> dict:
+    """One long agent run in this process: per-keyframe solve seconds, RSS against frames, ATE at the
+    end and, online (the poses as they stand then, before any final solve), after ``ate_at`` frames."""
     import time
 
     import torch
@@ -148,7 +155,7 @@ def long_child(data_root: str, size: int, window: int, full_every: int, frames: 
     from gtsam_mamd.timing import StageTimer
 
     torch.set_num_threads(1)
-    cfg = load_config(overrides=(f"dataset.img_size={size}", f"local_opt.window={window}",
+    cfg = load_config(overrides=(f"dataset.img_size={size}", "local_opt.pixel_stride=2", f"local_opt.window={window}",
                                  f"local_opt.full_every={full_every}"))
     seq = open_sequence(resolve_sequence("synth_agent1", data_root=data_root), cfg.dataset)
     timer = StageTimer()
@@ -158,6 +165,13 @@ def long_child(data_root: str, size: int, window: int, full_every: int, frames: 
     dt = float(np.median(np.diff([f.timestamp for f in path])))
     order = [k for p in range(frames // len(path) + 1) for k in (range(len(path)) if p % 2 == 0
                                                                     else range(len(path) - 1, -1, -1))][:frames]
+
+    def ate_now() -> float:
+        idx, ts, poses = slam.frame_poses()
+        gt = Trajectory(ts, np.array([path[order[i]].T_wc_gt for i in idx]), "gt")
+        return ate(gt, Trajectory(ts, poses, "est"), "sim3").stats.rmse
+
+    online = float("nan")
     t0 = time.perf_counter()
     for n, k in enumerate(order, start=1):
         frame = dataclasses.replace(path[k], index=n - 1, timestamp=(n - 1) * dt, encoding=None)
@@ -167,15 +181,16 @@ def long_child(data_root: str, size: int, window: int, full_every: int, frames: 
             solve_s.append([len(slam.keyframes), timer.seconds["graph"] - before])
         if n % max(1, frames // 30) == 0:
             rss.append([n, round(_rss_mb(), 1)])
+        if n == ate_at:
+            online = ate_now()
     slam.finish()
     wall = time.perf_counter() - t0
-    idx, ts, poses = slam.frame_poses()
-    gt = Trajectory(ts, np.array([path[order[i]].T_wc_gt for i in idx]), "gt")
     return {"window": window, "full_every": full_every, "frames": len(slam.frames), "keyframes": len(slam.keyframes),
             "loop_edges": slam.stats.loop_edges, "lost": slam.stats.lost, "full_solves": slam.stats.full_solves,
             "solves": slam.stats.solves, "graph_s": timer.seconds["graph"], "wall_s": wall,
             "offloaded": slam.payloads.offloads, "reloaded": slam.payloads.loads,
-            "ate_sim3_m": ate(gt, Trajectory(ts, poses, "est"), "sim3").stats.rmse, "solve_s": solve_s, "rss_mb": rss,
+            "edges_offloaded": slam.payloads.edge_offloads,
+            "ate_sim3_m": ate_now(), "ate_online_m": online, "solve_s": solve_s, "rss_mb": rss,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3}
 
 
@@ -188,52 +203,72 @@ def _bins(solve_s: list, edges: list[int]) -> list[float]:
     return out
 
 
-def long_main(quick: bool, window: Optional[int], full_every: Optional[int]) -> None:
+def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[list[int]],
+              frames: Optional[int] = None, full_frames: Optional[int] = None) -> None:
     from gtsam_mamd.config import load_config
     from gtsam_mamd.data.synth import generate_scene
 
     opt = load_config().local_opt
-    W = opt.window if window is None else window
-    M = opt.full_every if full_every is None else full_every
-    size, frames = (64, 48), (480 if quick else 3000)
-    runs = []
+    grid = [(w, m) for w in (windows or [opt.window]) for m in (full_every or [opt.full_every])]
+    size = LONG_SIZE
+    frames = frames or (480 if quick else 3000)
+    full_frames = min(full_frames or frames, frames)
+    runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         generate_scene(Path(tmp) / "SynthMultiagent", agents=1, frames=120, size=size, seed=0)
-        for w, m in ((W, M), (0, 0)):
+        for w, m in grid + [(0, 0)]:
             proc = subprocess.run([sys.executable, __file__, "--long-child", tmp, str(size[0]), str(w), str(m),
-                                   str(frames)],
+                                   str(full_frames if w == 0 else frames), str(full_frames)],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
-                sys.exit(f"long agent run (window {w}) failed:\n{proc.stderr[-3000:]}")
-            runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
-    win, full = runs
+                sys.exit(f"long agent run (window {w}, full every {m}) failed:\n{proc.stderr[-3000:]}")
+            runs[(w, m)] = json.loads(proc.stdout.strip().splitlines()[-1])
+    full = runs[(0, 0)]
     print(f"\nsynth_agent1, {size[0]}x{size[1]}, {frames} frames (its 120-frame path back and forth), simulated "
-          "prior, 1 torch thread; "
-          f"windowed: W={W}, full solve every M={M} keyframes and at the end; full: whole graph at every keyframe")
-    print(f"{'':>12}{'KF':>6}{'loops':>7}{'solves':>8}{'full':>6}{'graph s':>9}{'wall s':>8}{'ATE sim3':>10}"
-          f"{'peak MB':>9}{'offloaded':>10}")
-    for name, r in (("windowed", win), ("full", full)):
-        print(f"{name:>12}{r['keyframes']:>6}{r['loop_edges']:>7}{r['solves']:>8}{r['full_solves']:>6}"
-              f"{r['graph_s']:>9.1f}{r['wall_s']:>8.1f}{100 * r['ate_sim3_m']:>8.2f}cm{r['peak_rss_mb']:>9.0f}"
-              f"{r['offloaded']:>10}")
-    n_kf = max(win["keyframes"], full["keyframes"])
+          "prior, local_opt.pixel_stride=2, 1 torch thread; windowed W/M: W keyframes free, a full solve every M "
+          f"keyframes and at the end; full: the whole graph at every keyframe, over {full_frames} frames")
+    print(f"  ATE: at the end of each run; online: after {full_frames} frames, the poses as they stood then; "
+          "ATE/full: the online ATEs' ratio")
+    print(f"{'W/M':>10}{'KF':>6}{'loops':>7}{'solves':>8}{'full':>6}{'graph s':>9}{'wall s':>8}{'ATE':>9}"
+          f"{'online':>9}{'ATE/full':>9}{'peak MB':>9}{'RSS growth':>11}{'kf out':>7}{'edges out':>10}")
+    for (w, m), r in runs.items():
+        name = "full" if w == 0 else f"{w}/{m}"
+        print(f"{name:>10}{r['keyframes']:>6}{r['loop_edges']:>7}{r['solves']:>8}{r['full_solves']:>6}"
+              f"{r['graph_s']:>9.1f}{r['wall_s']:>8.1f}{100 * r['ate_sim3_m']:>7.2f}cm"
+              f"{100 * r['ate_online_m']:>7.2f}cm{r['ate_online_m'] / full['ate_online_m']:>9.3f}{r['peak_rss_mb']:>9.0f}{_growth(r):>9.1f}MB"
+              f"{r['offloaded']:>7}{r['edges_offloaded']:>10}")
+    n_kf = max(r["keyframes"] for r in runs.values())
     step = max(10, n_kf // 8)
     edges = list(range(0, n_kf + step, step))
+    bins = {key: _bins(r["solve_s"], edges) for key, r in runs.items()}
     print("  solve seconds per keyframe (median) against keyframes:")
-    for lo, hi, a, b in zip(edges, edges[1:], _bins(win["solve_s"], edges), _bins(full["solve_s"], edges)):
-        print(f"    {lo:>4}-{hi - 1:<4} windowed {a:7.3f}   full {b:7.3f}")
+    print("    " + f"{'keyframes':>10}" + "".join(f"{('full' if w == 0 else f'{w}/{m}'):>10}" for w, m in runs))
+    for n, (lo, hi) in enumerate(zip(edges, edges[1:])):
+        print("    " + f"{f'{lo}-{hi - 1}':>10}" + "".join(f"{b[n]:>10.3f}" for b in bins.values()))
     print("  resident MB against frames:")
-    rss_full = dict(full["rss_mb"])
-    for n, mb in win["rss_mb"][:: max(1, len(win["rss_mb"]) // 10)]:
-        print(f"    {n:>5} windowed {mb:7.1f}   full {rss_full.get(n, float('nan')):7.1f}")
-    print(json.dumps({"long": True, "size": list(size), "frames": frames, "window": W, "full_every": M,
-                      "keyframes": win["keyframes"], "ate_windowed_m": round(win["ate_sim3_m"], 5),
-                      "ate_full_m": round(full["ate_sim3_m"], 5),
-                      "ate_ratio": round(win["ate_sim3_m"] / full["ate_sim3_m"], 3),
-                      "graph_s_windowed": round(win["graph_s"], 1), "graph_s_full": round(full["graph_s"], 1),
-                      "last_bin_solve_s_windowed": round(_bins(win["solve_s"], edges)[-1], 4),
-                      "last_bin_solve_s_full": round(_bins(full["solve_s"], edges)[-1], 4),
-                      "peak_rss_mb_windowed": round(win["peak_rss_mb"]), "peak_rss_mb_full": round(full["peak_rss_mb"])}))
+    print("    " + f"{'frame':>10}" + "".join(f"{('full' if w == 0 else f'{w}/{m}'):>10}" for w, m in runs))
+    rss = {key: dict(r["rss_mb"]) for key, r in runs.items()}
+    for n, _ in full["rss_mb"][:: max(1, len(full["rss_mb"]) // 10)]:
+        print("    " + f"{n:>10}" + "".join(f"{rss[key].get(n, float('nan')):>10.1f}" for key in runs))
+    headline = {"long": True, "size": list(size), "frames": frames, "full_frames": full_frames,
+                "ate_full_m": round(full["ate_sim3_m"], 5), "ate_online_full_m": round(full["ate_online_m"], 5),
+                "graph_s_full": round(full["graph_s"], 1), "last_bin_solve_s_full": round(bins[(0, 0)][-1], 4),
+                "rss_growth_mb_full": round(_growth(full), 1), "windowed": []}
+    for (w, m), r in runs.items():
+        if w:
+            headline["windowed"].append({"window": w, "full_every": m, "ate_m": round(r["ate_sim3_m"], 5),
+                                         "ate_online_m": round(r["ate_online_m"], 5),
+                                         "ate_online_ratio": round(r["ate_online_m"] / full["ate_online_m"], 3),
+                                         "graph_s": round(r["graph_s"], 1),
+                                         "last_bin_solve_s": round(bins[(w, m)][-1], 4),
+                                         "rss_growth_mb": round(_growth(r), 1)})
+    print(json.dumps(headline))
+
+
+def _growth(run: dict) -> float:
+    """Resident memory growth (MB) from the end of warm-up (a tenth of the frames) to the end of the run."""
+    rss = run["rss_mb"]
+    return rss[-1][1] - rss[len(rss) // 10][1] if len(rss) > 1 else 0.0
 
 
 def main() -> None:
@@ -242,10 +277,16 @@ def main() -> None:
     ap.add_argument("--priors", nargs="+", default=["simulated", "rgbd"], choices=["simulated", "rgbd"])
     ap.add_argument("--viz", action="store_true", help="also the cost of --viz rerun on the demo's agent")
     ap.add_argument("--long", action="store_true", help="long runs: windowed against full solve (see above)")
-    ap.add_argument("--window", type=int, default=None, help="--long: W (default: local_opt.window)")
-    ap.add_argument("--full-every", type=int, default=None, help="--long: M (default: local_opt.full_every)")
+    ap.add_argument("--window", type=int, nargs="+", default=None,
+                    help="--long: W, or several to sweep (default: local_opt.window)")
+    ap.add_argument("--full-every", type=int, nargs="+", default=None,
+                    help="--long: M, or several to sweep (default: local_opt.full_every)")
+    ap.add_argument("--frames", type=int, default=None, help="--long: frames (default 3000, --quick 480)")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
-    ap.add_argument("--long-child", nargs=5, metavar=("ROOT", "SIZE", "W", "M", "FRAMES"), help=argparse.SUPPRESS)
+    ap.add_argument("--full-frames", type=int, default=None,
+                    help="--long: frames of the whole-graph reference run (default: --frames)")
+    ap.add_argument("--long-child", nargs=6, metavar=("ROOT", "SIZE", "W", "M", "FRAMES", "ATE_AT"),
+                    help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         prior, root, size, out, *rest = args.child
@@ -253,12 +294,12 @@ def main() -> None:
         print(json.dumps(child(prior, root, int(size), out, **extra)))
         return
     if args.long_child:
-        root, size, w, m, frames = args.long_child
-        print(json.dumps(long_child(root, int(size), int(w), int(m), int(frames))))
+        root, size, w, m, frames, ate_at = args.long_child
+        print(json.dumps(long_child(root, int(size), int(w), int(m), int(frames), int(ate_at))))
         return
     print_machine()
     if args.long:
-        long_main(args.quick, args.window, args.full_every)
+        long_main(args.quick, args.window, args.full_every, args.frames, args.full_frames)
         return
     from gtsam_mamd.data.synth import generate_scene
 

@@ -107,7 +107,7 @@ local_opt:
   pixel_border: -10
   depth_eps: 1.0e-6
   pixel_stride: 1
-  window: 12  # windowed solve: last W keyframes and their loop neighbours free (0: whole graph)
+  window: 6  # windowed solve: last W keyframes and their loop neighbours free (0: whole graph)
   full_every: 25  # whole graph every M keyframes and at the end
 
 retrieval:

@@ -118,9 +118,13 @@ class LocalOptConfig:
     pixel_stride: int = 1
     #: Windowed solve: after a new keyframe only the last ``window`` keyframes and their loop
     #: neighbours are free, the keyframes they connect to are fixed, the rest left out (0: always
-    #: the whole graph). Default from bench/agent.py --long.
-    window: int = 12
-    #: With a window, the whole graph is solved every ``full_every`` keyframes and at the end (0: only at the end).
+    #: the whole graph). Default from ``bench/agent.py --long`` (1200 frames, W 6/12 x M 0/25): W = 6
+    #: halves the graph time of W = 12 with the same ATE; the solve time per keyframe levels off
+    #: at 1.0 s against 3.5 s and rising for the whole graph at 137 keyframes.
+    window: int = 6
+    #: With a window, the whole graph is solved every ``full_every`` keyframes and at the end (0: only
+    #: at the end). 25: the ATE while running is 1.01x the whole-graph one (1.08x with 0), at the
+    #: price of memory that grows with the periodic solves (0 keeps it flattest).
     full_every: int = 25
 
 

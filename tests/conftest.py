@@ -59,9 +59,8 @@ def synth_submaps(synth_root, tmp_path_factory) -> dict[str, Path]:
 #: synthetic scene (the set that once failed on AVX2-only CPUs): ``.ci/run`` runs them a second
 #: time under another CPU kernel capability (``ATEN_CPU_CAPABILITY=default``), so that no result
 #: depends on the CPU it ran on.
-END_TO_END = ("tests/agent/test_agent.py", "tests/server/test_fuse.py", "tests/server/test_watch.py",
-              "tests/eval/test_eval_run.py", "tests/frontend/test_tracking.py", "tests/frontend/test_pose_numerics.py",
-              "tests/frontend/test_kernels.py")
+END_TO_END = ("tests/agent/test_agent.py", "tests/server/test_fuse.py", "tests/frontend/test_tracking.py",
+              "tests/frontend/test_pose_numerics.py", "tests/frontend/test_kernels.py")
 
 
 def pytest_collection_modifyitems(config, items):

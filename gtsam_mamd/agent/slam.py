@@ -120,6 +120,8 @@ class AgentSLAM:
         self._velocity: Optional[np.ndarray] = None
         self._T_w0 = np.eye(4) if T_w0 is None else np.asarray(T_w0, dtype=np.float64)
         self._last_full = True
+        #: keyframes of the last windowed solve (kept resident; empty after a whole-graph solve)
+        self._last_nodes: set[int] = set()
         self.payloads = KeyframePayloads(self.keyframes, prior.device, enabled=cfg.local_opt.window > 0,
                                          edges=self.edges)
         self.retrieval = choose(prior, cfg.retrieval.method, cfg.retrieval.min_thresh)
@@ -288,13 +290,15 @@ class AgentSLAM:
         self.stats.solves += 1
         self.stats.full_solves += int(full)
         self._last_full = full
+        self._last_nodes = set() if full else {k.id for k in nodes}
         self.release_inactive()
 
     def release_inactive(self) -> None:
-        """Move the payloads of the keyframes outside the window out of active memory (none without a window)."""
+        """Move the payloads of the keyframes outside the window out of active memory (none without a
+        window), except those of the last windowed solve, which the next one mostly needs again."""
         W = int(self.cfg.local_opt.window)
         if W > 0:
-            self.payloads.release(range(len(self.keyframes) - W))
+            self.payloads.release(k for k in range(len(self.keyframes) - W) if k not in self._last_nodes)
 
     def finish(self) -> None:
         """End of the sequence: a last whole-graph solve unless the last solve was one."""

@@ -33,7 +33,7 @@ from gtsam_mamd.kinds import CandidateSource, EdgeKind
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.prior.retrieval_method import Retrieval
 from gtsam_mamd.server.buffer import GlobalBuffer, KeyframeKey
-from gtsam_mamd.server.parallel import edge_workers, match_pairs_parallel
+from gtsam_mamd.server.parallel import EdgePool, edge_workers, match_pairs_parallel
 from retrieval import AsmkIndex, KeyframeIndex
 
 #: Candidate sources, in order of precedence.
@@ -223,16 +223,17 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
     batch = max(1, cfg.server.batch)
     workers = edge_workers(cfg.server, len(todo), prior)
     step = batch * workers
-    for start in range(0, len(todo), step):  # into the cache chunk by chunk: a killed run keeps what it did
-        chunk = todo[start:start + step]
-        new = match_pairs_parallel(prior, [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in chunk],
-                                   cfg.local_opt.Q_conf, cfg.matching,
-                                   None if guesses is None else guesses[start:start + step], [c.kind for c in chunk],
-                                   batch, workers, cfg.server.edge_ray)
-        for c, e in zip(chunk, new):
-            cache.put(buf.key_of[c.i], buf.key_of[c.j], e)
-            cache.decoded += 1
-            edges[c.key] = e
+    with EdgePool(prior, workers, cfg.server.edge_ray) as pool:
+        for start in range(0, len(todo), step):  # into the cache chunk by chunk: a killed run keeps what it did
+            chunk = todo[start:start + step]
+            new = match_pairs_parallel(prior, [(buf.keyframes[c.i], buf.keyframes[c.j]) for c in chunk],
+                                       cfg.local_opt.Q_conf, cfg.matching,
+                                       None if guesses is None else guesses[start:start + step],
+                                       [c.kind for c in chunk], batch, workers, cfg.server.edge_ray, pool=pool)
+            for c, e in zip(chunk, new):
+                cache.put(buf.key_of[c.i], buf.key_of[c.j], e)
+                cache.decoded += 1
+                edges[c.key] = e
     out = []
     for c in candidates:
         e = edges[c.key]

@@ -19,7 +19,8 @@ from gtsam_mamd.pipeline.jobs import RunOptions, run_agent_job
 from gtsam_mamd.pipeline.run import agent_jobs, fuse_and_evaluate, run_pipeline
 from tests.conftest import SYNTH_OVERRIDES
 
-SEQS = ["synth_agent1", "synth_agent2", "synth_agent3"]
+#: Two agents: the pool and Ray must give the step-by-step result; more agents test nothing more.
+SEQS = ["synth_agent1", "synth_agent2"]
 #: Every third frame: the pipeline tests need whole runs, not accuracy.
 OVERRIDES = SYNTH_OVERRIDES + ("dataset.subsample=3",)
 

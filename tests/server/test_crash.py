@@ -18,7 +18,10 @@ from gtsam_mamd.server.fuse import read_published
 from gtsam_mamd.submap.reader import read_submap
 from gtsam_mamd.submap.writer import write_submap
 from tests.conftest import SYNTH_OVERRIDES
-from tests.server.test_fuse import AGENTS
+from tests.server.test_fuse import AGENTS as ALL_AGENTS
+
+#: Two agents give more than the two batches of pairs the first kill keeps.
+AGENTS = ALL_AGENTS[:2]
 
 #: Runs the CLI, SIGKILLing the process at a stage: ``edges`` (after N batches are matched),
 #: ``graph`` (at the global solve) or ``output`` (after the trajectories, before map.ply).
@@ -93,7 +96,7 @@ def test_killed_watch_never_looks_complete_and_resumes_without_decoding_again(sy
     assert again.returncode == 0 and "up to date" in again.stdout, (again.stdout, again.stderr[-2000:])
     # 6. an agent republishes and the next round is killed in its output stage: the earlier
     #    publication's report is gone, so the half-rewritten folder does not look complete
-    write_submap(agents[2], read_submap(agents[2]))
+    write_submap(agents[1], read_submap(agents[1]))
     _killed(_watch("output", agents, out), out)
     final = _watch("none", agents, out)
     assert final.returncode == 0 and "0 pairs decoded" in final.stderr, final.stderr[-2000:]

@@ -19,6 +19,8 @@ from gtsam_mamd.server.loops import PairCache, build_index, propose, verify
 from gtsam_mamd.server.parallel import edge_workers, match_pairs_parallel
 from tests.conftest import SYNTH_OVERRIDES
 
+#: Candidates verified: two batches of the default size per worker.
+CANDIDATES = 16
 FIELDS = ("idx_i2j", "valid_j", "Q_j", "idx_j2i", "valid_i", "Q_i")
 
 
@@ -65,7 +67,8 @@ def test_verify_in_parallel_equals_serial_and_keeps_the_cache(synth_submaps):
     buf = load_buffer([synth_submaps[a] for a in ("synth_agent1", "synth_agent2")], prior,
                       ResidualModel.resolve(cfg, prior), choose(prior, cfg.retrieval.method, encodes=False).method)
     candidates = propose(buf, cfg.server, prior.retrieval_threshold(cfg.server.min_score),
-                         build_index(buf, cfg.retrieval.index))
+                         build_index(buf, cfg.retrieval.index))[:CANDIDATES]
+    assert len(candidates) == CANDIDATES
     serial = verify(buf, candidates, prior, cfg, PairCache())
     cfg.server.edge_workers = 2
     cache = PairCache()

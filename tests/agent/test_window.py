@@ -94,7 +94,7 @@ def test_offloaded_edges_go_with_both_keyframes_and_come_back_exactly():
 
 
 def _run(root, window: int, full_every: int) -> tuple[float, AgentSLAM]:
-    cfg = load_config(overrides=("dataset.img_size=64", "local_opt.pixel_stride=2", f"local_opt.window={window}",
+    cfg = load_config(overrides=("dataset.img_size=96", "local_opt.pixel_stride=2", f"local_opt.window={window}",
                                  f"local_opt.full_every={full_every}"))
     seq = open_sequence(resolve_sequence("synth_agent1", data_root=root), cfg.dataset)
     slam = AgentSLAM(make_prior("simulated", device="cpu"), cfg)
@@ -110,7 +110,8 @@ def long_root(tmp_path_factory):
     from gtsam_mamd.data.synth import generate_scene
 
     root = tmp_path_factory.mktemp("window_data")
-    generate_scene(root / "SynthMultiagent", agents=1, frames=160, size=(64, 48), seed=0)
+    # 96x72: the simulated prior's ATE is 2-3 cm there (25 cm at 64x48, too coarse to compare solves)
+    generate_scene(root / "SynthMultiagent", agents=1, frames=120, size=(96, 72), seed=0)
     return root
 
 
@@ -122,4 +123,5 @@ def test_windowed_solve_ate_within_10_percent_of_the_full_solve(long_root):
     assert slam.stats.full_solves < slam.stats.solves and slam_full.stats.full_solves == slam_full.stats.solves
     assert slam.payloads.offloads > 0 and slam.payloads.resident <= len(slam.keyframes)
     assert slam.payloads.edge_offloads > 0 and slam.payloads.resident_edges <= len(slam.edges)
+    assert full < 0.05, f"whole-graph ATE {100 * full:.2f} cm"  # a working run to compare against
     assert windowed <= 1.1 * full, f"windowed ATE {100 * windowed:.2f} cm, full {100 * full:.2f} cm"

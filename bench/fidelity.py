@@ -12,7 +12,8 @@ clip (``holo_agent1``, rgbd prior, 256 px, 100 frames), one agent run per settin
 - the reconstruction conventions (``ReconProtocol``): the paper's vs this project's earlier ones, and
   each of the earlier ones alone;
 - metric priors on the server (HoloLens agents 1 and 2, rgbd): SE(3) alignment and unit scales
-  (default) vs a free scale (``fix_scale=false`` on the server), by the fused scales and joint ATE.
+  (default) vs a free scale (``fix_scale=false`` on the agents and the server, which refuses to
+  mix them), by the fused scales and joint ATE.
 
     python bench/fidelity.py [--quick]
 
@@ -154,25 +155,29 @@ def _synthetic(tmp: Path, protocols: dict, results: dict) -> None:
 
 
 def _real(tmp: Path, protocols: dict, results: dict) -> None:
-    """The HoloLens clip: fusion with the metric prior both ways, the conventions, the agent variants."""
+    """The HoloLens clip: the agent variants, fusion with the metric prior both ways, the conventions."""
     from gtsam_mamd.data.registry import find_shared_data_root, resolve_sequence
 
     clip = find_shared_data_root()[0] / "hololens_000"
     if not (clip / "images").is_dir():
         sys.exit(f"the HoloLens clip is not at {clip}: set $MAMD_SHARED_DATA, or run with --quick")
     holo, holo2 = resolve_sequence("holo_agent1"), resolve_sequence("holo_agent2")
-    results["holo_agent"] = {VARIANTS[0][0]: _agent(holo, tmp / "holo0", "rgbd", HOLO_OVERRIDES)}
-    _agent(holo2, tmp / "holo2", "rgbd", HOLO_OVERRIDES)
+    results["holo_agent"] = {label: _agent(holo, tmp / f"holo{k}", "rgbd", HOLO_OVERRIDES + o)
+                             for k, (label, o) in enumerate(VARIANTS)}
+    _print("HoloLens clip, rgbd prior, 256 px (tracking stop, graph solver)", results["holo_agent"])
+    # a free scale on the server needs agents with a free scale too (the server refuses to mix them)
     settings = (("metric: SE(3), unit scales (default)", ()), ("fix_scale=false (Sim(3))", ("fix_scale=false",)))
-    fused = {label: _fuse([tmp / "holo0", tmp / "holo2"], tmp / f"f{k}", "rgbd", HOLO_OVERRIDES + o, [holo, holo2])
-             for k, (label, o) in enumerate(settings)}
+    fused = {}
+    for k, (label, o) in enumerate(settings):
+        a1 = tmp / "holo0" if not o else tmp / f"holo1_free{k}"
+        if o:
+            _agent(holo, a1, "rgbd", HOLO_OVERRIDES + o)
+        _agent(holo2, tmp / f"holo2_{k}", "rgbd", HOLO_OVERRIDES + o)
+        fused[label] = _fuse([a1, tmp / f"holo2_{k}"], tmp / f"f{k}", "rgbd", HOLO_OVERRIDES + o, [holo, holo2])
     _print("HoloLens clip, agents 1 + 2 fused (metric prior on the server)", fused)
     results["holo_fused"] = fused
     results["holo_recon"] = _recon(tmp / "holo0", holo, protocols)
     _print("HoloLens clip, rgbd prior, 256 px: reconstruction conventions (default run)", results["holo_recon"])
-    for k, (label, o) in enumerate(VARIANTS[1:], start=1):
-        results["holo_agent"][label] = _agent(holo, tmp / f"holo{k}", "rgbd", HOLO_OVERRIDES + o)
-    _print("HoloLens clip, rgbd prior, 256 px (tracking stop, graph solver)", results["holo_agent"])
 
 
 def main() -> None:

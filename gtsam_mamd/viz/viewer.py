@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from typing import Optional
@@ -29,14 +30,31 @@ def serve_web(rrd: str, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT,
               bind: str = "127.0.0.1") -> tuple[subprocess.Popen, str]:
     """Start rerun's web viewer and gRPC server for ``rrd`` on ``bind``; returns the process and the URL.
 
-    The caller stops the process (``terminate``). Nothing is opened: on a remote machine, forward
+    The caller stops it with :func:`stop` (``python -m rerun`` starts the viewer binary as its
+    child, so the whole process group is stopped). Nothing is opened: on a remote machine, forward
     both ports (``ssh -L 9090:localhost:9090 -L 9876:localhost:9876``) and open the URL locally.
     """
     cmd = rerun_command() + ["--serve-web", rrd, "--web-viewer-port", str(web_port), "--port", str(grpc_port),
                              "--bind", bind]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "RERUN_ANALYTICS": "false"})
+                            env={**os.environ, "RERUN_ANALYTICS": "false"}, start_new_session=True)
     return proc, web_url(web_port, grpc_port)
+
+
+def stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """Stop a viewer of :func:`serve_web` and every process it started (SIGTERM, then SIGKILL)."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(timeout=timeout)
+            os.killpg(proc.pid, 0)  # the wrapper is gone; is its child still in the group?
+        except ProcessLookupError:
+            break
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def open_native(rrd: str) -> int:
@@ -56,6 +74,5 @@ def wait_for(proc: subprocess.Popen, timeout: Optional[float] = None) -> int:
     try:
         return proc.wait(timeout=timeout)
     except (KeyboardInterrupt, subprocess.TimeoutExpired):
-        proc.terminate()
-        proc.wait()
+        stop(proc)
         return 0

@@ -22,7 +22,7 @@ pytest.importorskip("rerun", reason="the viz extra (rerun-sdk) is not installed:
 
 from gtsam_mamd.viz import entities as E  # noqa: E402
 from gtsam_mamd.viz.recording import build_recording  # noqa: E402
-from gtsam_mamd.viz.viewer import serve_web  # noqa: E402
+from gtsam_mamd.viz.viewer import serve_web, stop  # noqa: E402
 from tests.viz import fabricate as F  # noqa: E402
 from tests.viz.cdp import CHROMIUM_FLAGS, Chromium, find_chromium  # noqa: E402
 
@@ -79,6 +79,38 @@ def recording(tmp_path_factory) -> tuple[str, int]:
     return path, len(run["names"])
 
 
+def test_stopped_viewer_leaves_no_process(recording):
+    """``python -m rerun`` runs the viewer binary as its child: stopping must end both."""
+    proc, _ = serve_web(recording[0], _free_port(), _free_port())
+    _wait_http_or_exit(proc)
+    assert _alive_in_group(proc.pid), "the viewer did not start"
+    stop(proc)
+    assert not _alive_in_group(proc.pid)
+
+
+def _alive_in_group(pgid: int) -> list[int]:
+    """Processes of process group ``pgid`` that are running (not zombies), from /proc."""
+    alive = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            alive.append(int(stat.parent.name))
+    return alive
+
+
+def _wait_http_or_exit(proc, timeout: float = 60) -> None:
+    """Wait until the viewer's binary has started (a child in its process group)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+        if children.exists() and children.read_text().split():
+            return
+        time.sleep(0.2)
+
+
 @pytest.mark.slow
 def test_web_viewer_renders_agents(recording, tmp_path):
     exe = find_chromium()
@@ -109,8 +141,7 @@ def test_web_viewer_renders_agents(recording, tmp_path):
                 if filled >= 2 * MIN_FILLED and sorted(near)[-2] >= 2 * MIN_AGENT_PIXELS:
                     break
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        stop(proc)
     (tmp_path / "viewer.png").write_bytes(png)
     keep = os.environ.get("MAMD_VIEWER_SCREENSHOT")
     if keep:

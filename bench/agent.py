@@ -248,11 +248,16 @@ def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[li
     print("  resident MB against frames:")
     print("    " + f"{'frame':>10}" + "".join(f"{('full' if w == 0 else f'{w}/{m}'):>10}" for w, m in runs))
     rss = {key: dict(r["rss_mb"]) for key, r in runs.items()}
-    for n, _ in full["rss_mb"][:: max(1, len(full["rss_mb"]) // 10)]:
-        print("    " + f"{n:>10}" + "".join(f"{rss[key].get(n, float('nan')):>10.1f}" for key in runs))
+    longest = max(runs.values(), key=lambda r: r["frames"])["rss_mb"]
+    for k in range(0, len(longest), max(1, len(longest) // 10)):
+        n = longest[k][0]
+        # each run's sample nearest to frame n (runs of other lengths sample other frames)
+        near = [min(rss[key], key=lambda f: abs(f - n)) for key in runs]
+        print("    " + f"{n:>10}" + "".join(f"{rss[key][f]:>10.1f}" if abs(f - n) <= n // 10 else f"{'-':>10}"
+                                          for key, f in zip(runs, near)))
     headline = {"long": True, "size": list(size), "frames": frames, "full_frames": full_frames,
                 "ate_full_m": round(full["ate_sim3_m"], 5), "ate_online_full_m": round(full["ate_online_m"], 5),
-                "graph_s_full": round(full["graph_s"], 1), "last_bin_solve_s_full": round(bins[(0, 0)][-1], 4),
+                "graph_s_full": round(full["graph_s"], 1), "last_bin_solve_s_full": _last(bins[(0, 0)]),
                 "rss_growth_mb_full": round(_growth(full), 1), "windowed": []}
     for (w, m), r in runs.items():
         if w:
@@ -260,9 +265,15 @@ def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[li
                                          "ate_online_m": round(r["ate_online_m"], 5),
                                          "ate_online_ratio": round(r["ate_online_m"] / full["ate_online_m"], 3),
                                          "graph_s": round(r["graph_s"], 1),
-                                         "last_bin_solve_s": round(bins[(w, m)][-1], 4),
+                                         "last_bin_solve_s": _last(bins[(w, m)]),
                                          "rss_growth_mb": round(_growth(r), 1)})
     print(json.dumps(headline))
+
+
+def _last(bins: list[float]) -> Optional[float]:
+    """The last bin a run reached (runs of fewer keyframes leave the later bins empty)."""
+    done = [b for b in bins if np.isfinite(b)]
+    return round(done[-1], 4) if done else None
 
 
 def _growth(run: dict) -> float:

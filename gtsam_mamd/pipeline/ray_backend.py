@@ -9,6 +9,7 @@ fused run needs nothing from the agents' machines but their published submaps.
 
 from __future__ import annotations
 
+import os
 from typing import Any, Callable, Optional, Sequence
 
 from gtsam_mamd.errors import ConfigError
@@ -24,11 +25,18 @@ def import_ray():
     return ray
 
 
+#: Ray's setting of its workers' niceness (read by the raylet it starts).
+WORKER_NICENESS = "RAY_worker_niceness"
+
+
 def connect(address: str, num_cpus: Optional[int] = None):
     """Join the cluster at ``address`` (``auto``, ``ray://host:10001``), or start a local one for ``local``."""
     ray = import_ray()
     if not ray.is_initialized():
         if address == "local":
+            # Ray starts its workers niced (15) by default; on a local cluster they are the work itself,
+            # and niced they starve behind any other load on the machine
+            os.environ.setdefault(WORKER_NICENESS, "0")
             ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
         else:
             ray.init(address=address, log_to_driver=False)

@@ -128,3 +128,16 @@ def test_run_cli_without_checkpoint_says_what_to_pass(capsys, tmp_path, monkeypa
     assert main(["run", "--seqs", "synth_agent1", "--out", str(tmp_path / "r")]) == 2
     assert "--checkpoint" in capsys.readouterr().err
     assert not Path(tmp_path / "r").exists()
+
+
+def test_local_ray_workers_are_not_niced(monkeypatch):
+    """Ray nices its workers by default, which starves a local run behind any other load."""
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'gtsam-mamd[ray]')")
+    from gtsam_mamd.pipeline.ray_backend import WORKER_NICENESS, connect
+
+    monkeypatch.delenv(WORKER_NICENESS, raising=False)
+    try:
+        connect("local", num_cpus=1)
+        assert ray.get(ray.remote(lambda: os.nice(0)).remote()) == os.nice(0)
+    finally:
+        ray.shutdown()

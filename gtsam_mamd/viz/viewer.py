@@ -6,6 +6,8 @@ import os
 import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 from typing import Optional
 from urllib.parse import quote
 
@@ -42,19 +44,42 @@ def serve_web(rrd: str, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT,
 
 
 def stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    """Stop a viewer of :func:`serve_web` and every process it started (SIGTERM, then SIGKILL)."""
+    """Stop a viewer of :func:`serve_web` and every process it started: SIGTERM to its process
+    group, then SIGKILL to whatever is still running after ``timeout`` seconds."""
     for sig in (signal.SIGTERM, signal.SIGKILL):
         try:
             os.killpg(proc.pid, sig)
         except ProcessLookupError:
-            break
+            return
         try:
             proc.wait(timeout=timeout)
-            os.killpg(proc.pid, 0)  # the wrapper is gone; is its child still in the group?
-        except ProcessLookupError:
-            break
         except subprocess.TimeoutExpired:
             continue
+        deadline = time.monotonic() + timeout
+        while _group_running(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not _group_running(proc.pid):
+            return
+
+
+def _group_running(pgid: int) -> bool:
+    """Whether a process of group ``pgid`` is still running (zombies, which only wait to be reaped,
+    do not count; without /proc, any member counts)."""
+    proc_fs = Path("/proc")
+    if not proc_fs.is_dir():
+        try:
+            os.killpg(pgid, 0)
+            return True
+        except ProcessLookupError:
+            return False
+    for stat in proc_fs.glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[2]) == pgid and fields[0] not in ("Z", "X"):
+            return True
+    return False
 
 
 def open_native(rrd: str) -> int:

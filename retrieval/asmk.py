@@ -164,9 +164,7 @@ class AsmkIndex(KeyframeSet):
         Raises:
             ValueError: bad shape or dtype, ids out of range, or a keyframe already in the index.
         """
-        fid = ids.pack(agent_id, keyframe_id)
-        if fid in self._rows:
-            raise ValueError(f"keyframe {keyframe_id} of agent {agent_id} is already in the index")
+        fid = ids.pack_new(agent_id, keyframe_id, self._rows)
         x = desc.as_descriptors(descriptors, self.dim)
         words, bits = aggregate(self.codebook, x, self._words(x, self.build_assignment))
         row = len(self._ids)

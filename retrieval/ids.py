@@ -33,6 +33,18 @@ def pack(agent_id: int, keyframe_id: int) -> int:
     return agent << AGENT_SHIFT | keyframe
 
 
+def pack_new(agent_id: int, keyframe_id: int, present) -> int:
+    """:func:`pack`, refusing a keyframe already among ``present`` (the index's packed ids).
+
+    Raises:
+        ValueError: ids out of range, or the keyframe is already in the index.
+    """
+    fid = pack(agent_id, keyframe_id)
+    if fid in present:
+        raise ValueError(f"keyframe {keyframe_id} of agent {agent_id} is already in the index")
+    return fid
+
+
 def unpack(faiss_id: int) -> tuple[int, int]:
     """``(agent_id, keyframe_id)`` of a FAISS id made by :func:`pack`."""
     faiss_id = int(faiss_id)

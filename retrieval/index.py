@@ -98,9 +98,7 @@ class KeyframeIndex(KeyframeSet):
         Raises:
             ValueError: bad shape or dtype, ids out of range, or a keyframe already in the index.
         """
-        fid = ids.pack(agent_id, keyframe_id)
-        if fid in self._rows:
-            raise ValueError(f"keyframe {keyframe_id} of agent {agent_id} is already in the index")
+        fid = ids.pack_new(agent_id, keyframe_id, self._rows)
         encoded = desc.encode(desc.as_descriptors(descriptors, self.dim), self.projection, self.max_tokens)
         self._rows[fid] = len(self._ids)
         self._ids.append(fid)

@@ -52,7 +52,7 @@ def gram_sqrt(G: np.ndarray) -> np.ndarray:
     decomposition (negative round-off eigenvalues clipped), which still satisfies
     ``|R[:, 7]|^2 = G[7, 7]``.
     """
-    if fast.AVAILABLE:
+    if fast.ready():
         R = fast.cholesky_upper(G)
         if R is not None:
             return R
@@ -104,7 +104,7 @@ class DenseResiduals:
 
     @property
     def use_fast(self) -> bool:
-        return self.compress and self.backend != "torch" and fast.AVAILABLE and self.device.type == "cpu"
+        return self.compress and self.backend != "torch" and self.device.type == "cpu" and fast.ready()
 
     def tensors(self) -> dict:
         """The data arrays as torch tensors of the factor's dtype and device (cached)."""

@@ -2,7 +2,9 @@
 
 Optional: they need ``numba`` (``pip install gtsam-mamd[fast]``). Without it :data:`AVAILABLE` is
 False and the factors use the torch kernels of :mod:`factors.kernels`, which stay the reference
-and the GPU path. Both give the same Gram matrix (tested to 1e-9 relative); these kernels always
+and the GPU path. They compile on first use (:func:`ready`), under the inter-process cache lock of
+:mod:`factors.jit`, and load from that cache afterwards; a failure to compile or load them is
+logged once and the factors use the torch kernels. Both give the same Gram matrix (tested to 1e-9 relative); these kernels always
 compute in float64 and sum the rays in a fixed number of chunks, so the result does not depend on
 the thread count.
 
@@ -14,17 +16,15 @@ factor is then a few microseconds); with ``jacobian=False`` only the cost is com
 
 from __future__ import annotations
 
+import types
 from typing import Optional
 
 import numpy as np
 
-try:
-    import numba
-except ImportError:  # the torch kernels are used instead
-    numba = None
+from . import jit
 
-#: Whether the compiled kernels can be used.
-AVAILABLE = numba is not None
+#: numba is installed, so the compiled kernels can be tried (:func:`ready` says whether they loaded).
+AVAILABLE = jit.NUMBA_AVAILABLE
 #: Rays are summed in this many fixed chunks (parallel over chunks, deterministic order).
 CHUNKS = 16
 #: Fewest matches for the multi-threaded kernel (when numba has more than one thread; set
@@ -33,6 +33,8 @@ MIN_PARALLEL = 20000
 
 
 def _parallel(n: int) -> bool:
+    import numba
+
     return n >= MIN_PARALLEL and numba.get_num_threads() > 1
 
 
@@ -236,19 +238,61 @@ def _pixel_system(X_j, uv_i, logz_i, sq, M, cam, Ad, k, loss, weight, jacobian, 
     return _finish(Gs, costs, weight, Ad, jacobian, G, R, err, Hi, Hj)
 
 
-if AVAILABLE:
-    _jit = numba.njit(cache=True, nogil=True)
-    _par = numba.njit(cache=True, nogil=True, parallel=True)
+_prange = range
+
+
+def _renamed(f, name: str):
+    """A copy of function ``f`` named ``name``: numba names its cache files by the function's name,
+    so the serial and the parallel compilation of one function must not share it."""
+    g = types.FunctionType(f.__code__, f.__globals__, name, f.__defaults__, f.__closure__)
+    g.__qualname__ = name
+    return g
+
+
+def _compile() -> bool:
+    """Replace the kernels of this module by their compiled versions (called by :func:`ready`,
+    under :func:`factors.jit.load`'s lock). Entry points called from Python get explicit
+    signatures, so nothing compiles after this."""
+    global _prange, _rho_w, _act, _accumulate, _ray_chunk, _pixel_chunk, _ray_all, _pixel_all, _ray_parallel, \
+        _pixel_parallel, _reduce, _cholesky_upper, _rows, _finish, _normalise, _ray_system, _pixel_system
+    import numba
+    from numba import types as nt
+
+    f8, i8, b1 = nt.float64, nt.int64, nt.boolean
+    v1, v2, v3 = f8[::1], f8[:, ::1], f8[:, :, ::1]  # C-contiguous data and outputs
+    m2 = f8[:, :]  # matrices from GTSAM, in any layout
+    inner = jit.njit(nogil=True)
     _prange = numba.prange
-    _rho_w, _act, _accumulate, _ray_chunk, _pixel_chunk = (
-        _jit(f) for f in (_rho_w, _act, _accumulate, _ray_chunk, _pixel_chunk))
-    _ray_parallel, _pixel_parallel = _par(_ray_all), _par(_pixel_all)
-    _ray_all, _pixel_all = _jit(_ray_all), _jit(_pixel_all)
-    _reduce, _cholesky_upper, _rows, _finish, _normalise = (
-        _jit(f) for f in (_reduce, _cholesky_upper, _rows, _finish, _normalise))
-    _ray_system, _pixel_system = _jit(_ray_system), _jit(_pixel_system)
-else:
-    _prange = range
+    _rho_w, _act, _accumulate, _ray_chunk, _pixel_chunk, _ray_all, _pixel_all, _reduce, _rows = (
+        inner(f) for f in (_rho_w, _act, _accumulate, _ray_chunk, _pixel_chunk, _ray_all, _pixel_all, _reduce,
+                           _rows))
+    _normalise = jit.njit([(m2,)], nogil=True)(_normalise)
+    _cholesky_upper = jit.njit([(v2, v2)], nogil=True)(_cholesky_upper)
+    _finish = jit.njit([(v3, v1, f8, m2, b1, v2, v2, v1, v2, v2)], nogil=True)(_finish)
+    parallel = jit.njit([(v2, v1, v2, v2, v2, f8, i8, b1, v3, v1)], nogil=True, parallel=True)
+    _ray_parallel = parallel(_renamed(_ray_all.py_func, "_ray_parallel"))
+    parallel = jit.njit([(v2, v2, v1, v2, v2, v1, f8, i8, b1, v3, v1)], nogil=True, parallel=True)
+    _pixel_parallel = parallel(_renamed(_pixel_all.py_func, "_pixel_parallel"))
+    _ray_system = jit.njit([(v2, v1, v2, v2, m2, m2, f8, i8, f8, b1, v3, v1, v2, v2, v1, v2, v2)],
+                           nogil=True)(_ray_system)
+    _pixel_system = jit.njit([(v2, v2, v1, v2, m2, v1, m2, f8, i8, f8, b1, v3, v1, v2, v2, v1, v2, v2)],
+                             nogil=True)(_pixel_system)
+    return True
+
+
+def ready() -> bool:
+    """Whether the compiled kernels are usable in this process: compiles them on the first call
+    (or loads them from the cache, see :mod:`factors.jit`); False without numba, or after a failure
+    to compile or load them (logged once)."""
+    return bool(jit.load(__name__, _compile, [__file__]))
+
+
+def _c(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _m(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64)
 
 
 class System:
@@ -276,7 +320,8 @@ def ray_system(Xu_i: np.ndarray, d_i: np.ndarray, X_j: np.ndarray, sqrt_info: np
             two-key factor, or None (one key). loss: ``robust.LOSS_CODES``.
     """
     out, Gs, costs = System(), np.zeros((CHUNKS, 8, 8)), np.zeros(CHUNKS)
-    Ad = _NO_AD if Ad is None else Ad
+    Xu_i, d_i, X_j, sqrt_info, M = _c(Xu_i), _c(d_i), _c(X_j), _c(sqrt_info), _m(M)
+    Ad = _NO_AD if Ad is None else _m(Ad)
     if _parallel(len(X_j)):
         _ray_parallel(Xu_i, d_i, X_j, sqrt_info, _normalise(M), float(k), int(loss), bool(jacobian), Gs, costs)
         out.ok, out.cost = _finish(Gs, costs, float(weight), Ad, bool(jacobian), out.G, out.R, out.err, out.Hi,
@@ -297,7 +342,8 @@ def pixel_system(X_j: np.ndarray, uv_i: np.ndarray, logz_i: np.ndarray, sqrt_inf
             sqrt_info (N, 3); the rest as :func:`ray_system`.
     """
     out, Gs, costs = System(), np.zeros((CHUNKS, 8, 8)), np.zeros(CHUNKS)
-    Ad = _NO_AD if Ad is None else Ad
+    X_j, uv_i, logz_i, sqrt_info, M, cam = _c(X_j), _c(uv_i), _c(logz_i), _c(sqrt_info), _m(M), _c(cam)
+    Ad = _NO_AD if Ad is None else _m(Ad)
     if _parallel(len(X_j)):
         _pixel_parallel(X_j, uv_i, logz_i, sqrt_info, _normalise(M), cam, float(k), int(loss), bool(jacobian), Gs,
                         costs)

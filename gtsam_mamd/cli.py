@@ -15,7 +15,7 @@ Command = Callable[[argparse.Namespace], int]
 
 #: The command modules of :mod:`gtsam_mamd.commands`, in ``--help`` order; each has
 #: ``register(subparsers)``, which sets the parser's ``func``.
-COMMANDS = ("agent", "fuse", "run", "eval", "demo", "synth", "view", "export")
+COMMANDS = ("agent", "fuse", "run", "eval", "demo", "synth", "view", "export", "kernels")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -19,6 +19,7 @@ the tensors' device; float64 inputs are processed in float64, anything else in f
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Optional
 
 import torch
@@ -153,8 +154,9 @@ def project_rays(rays: torch.Tensor, targets: torch.Tensor, p_init: torch.Tensor
         ``max_iter = 0``).
     """
     B, H, W, _ = rays.shape
-    if kernels.use_compiled(rays, targets, p_init):
-        return _project_rays_compiled(rays, targets, p_init, max_iter, lambda_init, convergence_thresh)
+    compiled = kernels.compiled("matching", rays, targets, p_init)
+    if compiled is not None:
+        return _project_rays_compiled(compiled, rays, targets, p_init, max_iter, lambda_init, convergence_thresh)
     img = rays.permute(0, 3, 1, 2)  # (B, 9, H, W) in channels-last memory, grid_sample's fast layout
     t = targets.to(rays.dtype).transpose(1, 2)  # (B, 3, N)
     p = p_init.to(rays.dtype)
@@ -178,11 +180,10 @@ def project_rays(rays: torch.Tensor, targets: torch.Tensor, p_init: torch.Tensor
     return torch.stack((u, v), dim=-1), converged
 
 
-def _project_rays_compiled(rays: torch.Tensor, targets: torch.Tensor, p_init: torch.Tensor, max_iter: int,
-                           lambda_init: float, convergence_thresh: float) -> tuple[torch.Tensor, torch.Tensor]:
+def _project_rays_compiled(compiled: ModuleType, rays: torch.Tensor, targets: torch.Tensor, p_init: torch.Tensor,
+                           max_iter: int, lambda_init: float, convergence_thresh: float
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`project_rays` by :func:`gtsam_mamd.kernels.matching.project_rays_kernel` (CPU tensors)."""
-    from gtsam_mamd.kernels.matching import lm_constants, project_rays_kernel
-
     B, H, W, _ = rays.shape
     img = rays.contiguous().numpy()
     t = targets.to(rays.dtype).contiguous().numpy()
@@ -190,8 +191,9 @@ def _project_rays_compiled(rays: torch.Tensor, targets: torch.Tensor, p_init: to
     p = torch.empty(p_init.shape, dtype=rays.dtype)
     converged = torch.empty(p_init.shape[:2], dtype=torch.bool)
     with kernels.launch():
-        project_rays_kernel(img, t, p0, max_iter, lm_constants(H, W, lambda_init, convergence_thresh, img.dtype),
-                            p.numpy(), converged.numpy())
+        compiled.project_rays_kernel(img, t, p0, int(max_iter),
+                                     compiled.lm_constants(H, W, lambda_init, convergence_thresh, img.dtype),
+                                     p.numpy(), converged.numpy())
     return p, converged
 
 
@@ -244,8 +246,9 @@ def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radiu
     N = H * W
     device = D11.device
     dtype = _compute_dtype(D11, D21)
-    if kernels.use_compiled(D11, D21, p1):
-        return _refine_compiled(D11.to(dtype), D21.to(dtype), p1, radius, dilation_max)
+    compiled = kernels.compiled("matching", D11, D21, p1)
+    if compiled is not None:
+        return _refine_compiled(compiled, D11.to(dtype), D21.to(dtype), p1, radius, dilation_max)
     # Zero padding by the widest reach of one level: a padded candidate scores 0, below the floor,
     # which is the same as skipping candidates outside the image.
     R = radius * dilation_max
@@ -278,16 +281,14 @@ def _finite(D: torch.Tensor) -> torch.Tensor:
     return D if bool(torch.isfinite(D).all()) else torch.nan_to_num(D, nan=0.0)
 
 
-def _refine_compiled(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radius: int,
+def _refine_compiled(compiled: ModuleType, D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radius: int,
                      dilation_max: int) -> torch.Tensor:
     """:func:`refine_matches` by :func:`gtsam_mamd.kernels.matching.refine_kernel` (CPU tensors of one dtype)."""
-    from gtsam_mamd.kernels.matching import refine_kernel
-
     out = torch.empty(p1.shape, dtype=torch.int64)
     table, query = _finite(D11).numpy(), _finite(D21).numpy()
     with kernels.launch():
-        refine_kernel(table, query, p1.to(torch.int64).contiguous().numpy(), radius, dilation_max,
-                      D11.new_tensor(SCORE_FLOOR).numpy()[()], out.numpy())
+        compiled.refine_kernel(table, query, p1.to(torch.int64).contiguous().numpy(), int(radius), int(dilation_max),
+                               D11.new_tensor(SCORE_FLOOR).numpy()[()], out.numpy())
     return out
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Callable, Optional
 
 import numpy as np
@@ -169,8 +170,9 @@ class DenseResidual(ABC):
         """Torch residuals at the pose T (4, 4): e (N, C), J (N, C, 7), sqrt_info (N, C)."""
 
     @abstractmethod
-    def _compiled_gram(self, T: np.ndarray, k: float, code: int) -> tuple[np.ndarray, float]:
-        """The compiled kernel's Gram and cost at T (float64 (4, 4)), loss ``code``."""
+    def _compiled_gram(self, compiled: ModuleType, T: np.ndarray, k: float, code: int) -> tuple[np.ndarray, float]:
+        """The Gram and cost at T (float64 (4, 4)), loss ``code``, from the kernels of ``compiled``
+        (:mod:`gtsam_mamd.kernels.tracking`)."""
 
     @abstractmethod
     def _tensors(self) -> tuple[torch.Tensor, ...]:
@@ -179,12 +181,12 @@ class DenseResidual(ABC):
     def gram(self, T: np.ndarray, k: float, loss: str = "huber", dtype: torch.dtype = torch.float32,
              device: Optional[torch.device] = None) -> tuple[np.ndarray, float]:
         """(8, 8) float64 Gram of ``[s J | s e]`` and the robust cost at the pose T (4, 4)."""
-        if kernels.use_compiled(*self._tensors()):
-            from gtsam_mamd.kernels.tracking import LOSS_CODES
-
+        compiled = kernels.compiled("tracking", *self._tensors())
+        if compiled is not None:
             check_loss(loss, k)
             with kernels.launch():
-                G, cost = self._compiled_gram(np.ascontiguousarray(T, dtype=np.float64), float(k), LOSS_CODES[loss])
+                G, cost = self._compiled_gram(compiled, np.ascontiguousarray(T, dtype=np.float64), float(k),
+                                              kernels.LOSS_CODES[loss])
             return G, float(cost)
         e, J, s = self(torch.as_tensor(T, dtype=dtype, device=device))
         G, c = normal_equations(e, J, s, k, loss)
@@ -213,12 +215,10 @@ class RayResidual(DenseResidual):
     def _tensors(self):
         return self.X_k, self.X_f, self.s
 
-    def _compiled_gram(self, T, k, code):
-        from gtsam_mamd.kernels.tracking import ray_dist_gram
-
+    def _compiled_gram(self, compiled, T, k, code):
         if self._arrays is None:
             self._arrays = _f64(self.X_k, self.X_f, self.s)
-        return ray_dist_gram(*self._arrays, T, k, code)
+        return compiled.ray_dist_gram(*self._arrays, T, k, code)
 
 
 class PixelResidual(DenseResidual):
@@ -241,15 +241,13 @@ class PixelResidual(DenseResidual):
     def _tensors(self):
         return self.X_f, self.uv_k, self.logz_k, self.s
 
-    def _compiled_gram(self, T, k, code):
-        from gtsam_mamd.kernels.tracking import pixel_logdepth_gram
-
+    def _compiled_gram(self, compiled, T, k, code):
         K = np.asarray(torch.as_tensor(self.K).detach().cpu(), dtype=np.float64)
         W, H = self.size if self.size is not None else (0, 0)
         if self._arrays is None:
             self._arrays = _f64(self.X_f, self.uv_k, self.logz_k, self.s)
-        return pixel_logdepth_gram(*self._arrays, T, K, W, H, self.size is not None, float(self.border),
-                                   float(self.depth_eps), k, code)
+        return compiled.pixel_logdepth_gram(*self._arrays, T, K, int(W), int(H), self.size is not None,
+                                            float(self.border), float(self.depth_eps), k, code)
 
 
 #: The names the tracker and tests have used for these residuals.

@@ -12,7 +12,10 @@ multiply-adds, so the output does not depend on the CPU's vector width either.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+from numba import types as nt
+
+from factors.jit import njit
 
 # Slots of the per-dtype constant vector ``c`` (float32 literals would otherwise promote to float64).
 _SX, _SY, _HALF_W, _HALF_H, _MAX_U, _MAX_V, _HI_U, _HI_V, _ONE, _LAM0, _THRESH, _UP, _DOWN = range(13)
@@ -25,7 +28,7 @@ def lm_constants(H: int, W: int, lambda_init: float, convergence_thresh: float, 
                      lambda_init, convergence_thresh, 10.0, 0.1], dtype=dtype)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _clamp(x, lo, hi):
     """``fmin(fmax(x, lo), hi)`` with NaN going to ``lo`` (as the torch path's ``_clamp``)."""
     if x != x:
@@ -33,7 +36,7 @@ def _clamp(x, lo, hi):
     return min(max(x, lo), hi)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _state(img, b, u, v, t0, t1, t2, c, out):
     """The LM state at real pixel (u, v) into ``out[:6]`` (see the torch path's ``_linearise``)."""
     H, W = img.shape[1], img.shape[2]
@@ -73,7 +76,8 @@ def _state(img, b, u, v, t0, t1, t2, c, out):
     out[5] = e0 * e0 + e1 * e1 + e2 * e2
 
 
-@njit(cache=True, parallel=True)
+@njit([(dt[:, :, :, ::1], dt[:, :, ::1], dt[:, :, ::1], nt.int64, dt[::1], dt[:, :, ::1], nt.boolean[:, ::1])
+       for dt in (nt.float32, nt.float64)], parallel=True)
 def project_rays_kernel(img, targets, p_init, max_iter, c, p_out, converged):
     """Per-pixel Levenberg-Marquardt of ``project_rays``.
 
@@ -112,7 +116,8 @@ def project_rays_kernel(img, targets, p_init, max_iter, c, p_out, converged):
         converged[b, n] = max_iter > 0 and s[5] < c[_THRESH]
 
 
-@njit(cache=True, parallel=True)
+@njit([(dt[:, :, :, ::1], dt[:, :, :, ::1], nt.int64[:, :, ::1], nt.int64, nt.int64, dt, nt.int64[:, :, ::1])
+       for dt in (nt.float32, nt.float64)], parallel=True)
 def refine_kernel(D11, D21, p1, radius, dilation_max, floor, out):
     """Coarse-to-fine descriptor search of ``refine_matches``, candidates read in place.
 

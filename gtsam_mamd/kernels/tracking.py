@@ -12,16 +12,18 @@ Components with ``sqrt_info == 0`` (excluded matches) are skipped.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+from numba import types as nt
+
+from factors.jit import njit
 
 #: Fixed number of partial sums (independent of the thread count).
 CHUNKS = 64
 
-#: Robust losses by code, as in :mod:`factors.robust`.
-LOSS_CODES = {"huber": 0, "cauchy": 1, "l2": 2}
+_C2 = nt.float64[:, ::1]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _accumulate(G, row, s, e, k, loss):
     """Add component ``s * [J | e]`` (row[:7] = J) with its IRLS weight to G; return its cost."""
     b = s * e
@@ -46,7 +48,7 @@ def _accumulate(G, row, s, e, k, loss):
     return cost
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _chain_row(D0, D1, D2, sR, X0, X1, X2, row):
     """``row[:7]`` = Jacobian of a residual component with ``de/dP = D`` (see ``factors.kernels._chain``)."""
     a0 = D0 * sR[0, 0] + D1 * sR[1, 0] + D2 * sR[2, 0]
@@ -61,7 +63,7 @@ def _chain_row(D0, D1, D2, sR, X0, X1, X2, row):
     row[6] = a0 * X0 + a1 * X1 + a2 * X2
 
 
-@njit(cache=True)
+@njit()
 def _symmetrise_sum(parts, costs):
     G = np.zeros((8, 8))
     for c in range(parts.shape[0]):
@@ -72,13 +74,13 @@ def _symmetrise_sum(parts, costs):
     return G, costs.sum()
 
 
-@njit(cache=True, parallel=True)
+@njit([(_C2, _C2, _C2, _C2, nt.float64, nt.int64)], parallel=True)
 def ray_dist_gram(X_i, X_j, sqrt_info, T, k, loss):
     """Gram of the ray + distance residual ``[psi(P) - psi(X_i), |P| - |X_i|]``, ``P = T X_j``.
 
     Args:
-        X_i, X_j: (N, 3) points (any float dtype); sqrt_info: (N, 4); T: (4, 4) float64;
-            k: robust threshold; loss: a :data:`LOSS_CODES` value.
+        X_i, X_j: (N, 3) points; sqrt_info: (N, 4); T: (4, 4); all float64 C-contiguous;
+            k: robust threshold; loss: a :data:`gtsam_mamd.kernels.LOSS_CODES` value.
 
     Returns:
         G (8, 8) float64 and the robust cost.
@@ -124,7 +126,8 @@ def ray_dist_gram(X_i, X_j, sqrt_info, T, k, loss):
     return _symmetrise_sum(parts, costs)
 
 
-@njit(cache=True, parallel=True)
+@njit([(_C2, _C2, nt.float64[::1], _C2, _C2, nt.float64[:, :], nt.int64, nt.int64, nt.boolean, nt.float64,
+        nt.float64, nt.float64, nt.int64)], parallel=True)
 def pixel_logdepth_gram(X_j, uv_i, logz_i, sqrt_info, T, K, W, H, check_size, border, depth_eps, k, loss):
     """Gram of the pixel + log-depth residual ``[fx Px/Pz + cx - u_i, fy Py/Pz + cy - v_i, log Pz - logz_i]``.
 

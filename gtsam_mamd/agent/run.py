@@ -19,13 +19,13 @@ from gtsam_mamd.config import Config
 from gtsam_mamd.data.preprocess import network_frames
 from gtsam_mamd.data.registry import SequenceSpec, open_sequence
 from gtsam_mamd.errors import DataError
-from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.kinds import STATUS_CODES
+from gtsam_mamd.observe import Observer
+from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.progress import Progress
 from gtsam_mamd.submap.format import AgentInfo, Manifest, PriorInfo, RunCounts, SequenceInfo, SubmapData
 from gtsam_mamd.submap.writer import write_submap
 from gtsam_mamd.timing import StageTimer
-from gtsam_mamd.viz.hooks import Viz
 
 #: Stages that run the network (excluded from "FPS without the network").
 NETWORK_STAGES = ("prior",)
@@ -110,7 +110,7 @@ def build_manifest(slam: AgentSLAM, spec: SequenceSpec, sequence_len: int, prior
 def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, cfg: Config,
               agent_id: Optional[int] = None, progress: bool = True, publish_every: int = 0,
               on_frame: Optional[Callable[[int], None]] = None, init_from_gt: bool = False,
-              viz: Optional[Viz] = None) -> AgentRun:
+              viz: Optional[Observer] = None) -> AgentRun:
     """Run SLAM over a sequence and publish the submap at ``out`` (path or fsspec URL).
 
     Args:
@@ -124,7 +124,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         on_frame: called with each processed frame's index (tests use it to interrupt a run).
         init_from_gt: start from the ground-truth pose of the first frame instead of the identity
             (the shared-origin convention of the MAGiC-SLAM and CP-SLAM benchmarks).
-        viz: logs each frame for viewing (:mod:`gtsam_mamd.viz`, stage ``viz``); default: nothing.
+        viz: observes each frame, e.g. logs it for viewing (:mod:`gtsam_mamd.viz`, stage ``viz``); default: nothing.
     """
     seq = open_sequence(spec, cfg.dataset)
     timer = StageTimer()

@@ -9,42 +9,10 @@ fused run needs nothing from the agents' machines but their published submaps.
 
 from __future__ import annotations
 
-import os
 from typing import Any, Callable, Optional, Sequence
 
-from gtsam_mamd.errors import ConfigError
+from gtsam_mamd.cluster import WORKER_NICENESS, cluster_gpus, connect, import_ray  # noqa: F401 (defined here before)
 from gtsam_mamd.pipeline.jobs import AgentJob, AgentOutcome, run_agent_job
-
-
-def import_ray():
-    """The ``ray`` module, or a clear error naming the extra to install."""
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("--ray needs Ray: pip install 'gtsam-mamd[ray]'") from None
-    return ray
-
-
-#: Ray's setting of its workers' niceness (read by the raylet it starts).
-WORKER_NICENESS = "RAY_worker_niceness"
-
-
-def connect(address: str, num_cpus: Optional[int] = None):
-    """Join the cluster at ``address`` (``auto``, ``ray://host:10001``), or start a local one for ``local``."""
-    ray = import_ray()
-    if not ray.is_initialized():
-        if address == "local":
-            # Ray starts its workers niced (15) by default; on a local cluster they are the work itself,
-            # and niced they starve behind any other load on the machine
-            os.environ.setdefault(WORKER_NICENESS, "0")
-            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
-    return ray
-
-
-def cluster_gpus(ray) -> int:
-    return int(ray.cluster_resources().get("GPU", 0))
 
 
 def run_ray(jobs: Sequence[AgentJob], address: str, then: Optional[Callable[[list[AgentOutcome]], Any]] = None,

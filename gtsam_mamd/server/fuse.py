@@ -43,6 +43,7 @@ from gtsam_mamd.data.tum import format_tum
 from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.kinds import EdgeKind, LoopStatus
+from gtsam_mamd.palette import AGENT_COLOURS, agent_colour  # noqa: F401 (AGENT_COLOURS was defined here)
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.prior.retrieval_method import choose
 from gtsam_mamd.server.align import Alignment, estimate_alignment
@@ -56,11 +57,6 @@ from gtsam_mamd.submap.format import sha256
 from gtsam_mamd.submap.limits import ReaderLimits
 from gtsam_mamd.submap.store import Store
 from gtsam_mamd.timing import StageTimer
-
-#: Colours of agents in ``map.ply`` when ``server.color_by_agent`` (cycled).
-AGENT_COLOURS = np.array([[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180],
-                          [70, 240, 240], [240, 50, 230], [210, 245, 60]], dtype=np.uint8)
-
 
 @dataclass
 class FuseResult:
@@ -175,7 +171,7 @@ def _map_points(buf: GlobalBuffer, poses: dict[int, np.ndarray], agents: Sequenc
             xyz.append(sim3.act(poses[gid], X[keep]))
             colours = data.rgb[r][::stride, ::stride][keep]
             if cfg.server.color_by_agent:
-                colours = np.broadcast_to(AGENT_COLOURS[a % len(AGENT_COLOURS)], colours.shape)
+                colours = np.broadcast_to(agent_colour(a), colours.shape)
             rgb.append(colours)
             who.append(np.full(int(keep.sum()), a, dtype=np.uint8))
     if not xyz:

@@ -4,7 +4,7 @@ Candidates are independent, so :func:`match_pairs_parallel` cuts the list of pai
 into one contiguous chunk per worker and runs :func:`gtsam_mamd.graph.edges.match_pairs` on each:
 in spawned processes on this machine (``server.edge_workers``), each with ``cores // workers``
 torch threads as ``gtsam-mamd run`` places its agents, or as Ray tasks (``server.edge_ray``, the
-same cluster connection as ``gtsam-mamd run --ray``). The prior travels to the workers by pickling,
+same cluster connection as ``gtsam-mamd run --ray``, :mod:`gtsam_mamd.cluster`). The prior travels to the workers by pickling,
 so this is for priors that run on the CPU; a GPU prior decodes in the caller's process. The pair
 cache stays with the caller, which hands out only the pairs it has not decoded, each pair to one
 worker: no pair is decoded twice. Results come back in order and equal the serial ones. The
@@ -93,7 +93,7 @@ class EdgePool:
 
     def __enter__(self) -> "EdgePool":
         if self.ray_address is not None:
-            from gtsam_mamd.pipeline.ray_backend import connect
+            from gtsam_mamd.cluster import connect
 
             self._ray = connect(self.ray_address)
             self._prior_ref = self._ray.put(self.prior)

@@ -33,7 +33,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from gtsam_mamd.data.camera import Camera
-from gtsam_mamd.server.fuse import AGENT_COLOURS
+from gtsam_mamd.palette import agent_colour
 
 APPLICATION_ID = "gtsam-mamd"
 TIMELINES = ("frame", "agent_clock", "server_round")
@@ -53,11 +53,6 @@ EDGE_KIND_COLOURS = {"sequential": (170, 170, 170), "loop": (255, 220, 0)}
 def part(name: str) -> str:
     """An agent name as one entity-path part."""
     return rr.escape_entity_path_part(str(name))
-
-
-def agent_colour(index: int) -> np.ndarray:
-    """(3,) uint8 colour of agent ``index`` (as in ``map.ply`` with ``server.color_by_agent``)."""
-    return AGENT_COLOURS[int(index) % len(AGENT_COLOURS)]
 
 
 def gt_colour(index: int) -> np.ndarray:

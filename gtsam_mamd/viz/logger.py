@@ -20,8 +20,9 @@ from typing import Optional
 import numpy as np
 import rerun as rr
 
+from gtsam_mamd.observe import Observer
 from gtsam_mamd.viz import entities as E
-from gtsam_mamd.viz.hooks import Viz, VizOptions
+from gtsam_mamd.viz.options import VizOptions
 
 #: Frames over which the FPS plot is averaged.
 FPS_WINDOW = 10
@@ -39,7 +40,7 @@ class _AgentState:
     times: deque = field(default_factory=lambda: deque(maxlen=FPS_WINDOW + 1))
 
 
-class RerunViz(Viz):
+class RerunViz(Observer):
     """Logs agents and server rounds to a rerun recording (a file, a viewer, or both).
 
     The file is written to a temporary name beside ``options.out`` and renamed into place by

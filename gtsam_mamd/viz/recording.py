@@ -30,7 +30,7 @@ from gtsam_mamd.submap.format import MANIFEST, STATUS_CODES, Manifest, SubmapDat
 from gtsam_mamd.submap.reader import read_submap
 from gtsam_mamd.submap.store import Store
 from gtsam_mamd.viz import entities as E
-from gtsam_mamd.viz.hooks import DEFAULT_RECORDING, VizOptions
+from gtsam_mamd.viz.options import DEFAULT_RECORDING, VizOptions
 
 #: At most this many trajectory updates per agent in a replayed submap (the last frame always).
 TRAJECTORY_UPDATES = 200

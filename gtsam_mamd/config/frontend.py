@@ -1,0 +1,57 @@
+"""The agent frontend's sections: ``matching``, ``tracking`` (with fusion and keyframe selection) and ``reloc``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+#: How a keyframe's canonical pointmap fuses new observations (``tracking.filtering_mode``, MASt3R-SLAM's
+#: ``Frame.update_pointmap``).
+FilteringMode = Literal["weighted_pointmap", "weighted_spherical", "best_score", "first", "recent", "indep_conf"]
+
+
+@dataclass
+class MatchingConfig:
+    """Iterative projective matching (MASt3R-SLAM's ``matching`` section)."""
+
+    max_iter: int = 10
+    lambda_init: float = 1e-8
+    convergence_thresh: float = 1e-6
+    dist_thresh: float = 0.1
+    radius: int = 3
+    dilation_max: int = 5
+
+
+@dataclass
+class TrackingConfig:
+    """Frame-to-keyframe tracking, fusion and keyframe selection (MASt3R-SLAM's ``tracking`` section)."""
+
+    min_match_frac: float = 0.05
+    max_iters: int = 50
+    C_conf: float = 0.0
+    Q_conf: float = 1.5
+    rel_error: float = 1e-3
+    delta_norm: float = 1e-3
+    #: Cost of the relative-cost stop: ``irls`` (1/2 sum w r^2, MASt3R-SLAM) or ``robust`` (sum rho(r)).
+    stop_cost: str = "irls"
+    huber: float = 1.345
+    match_frac_thresh: float = 0.333
+    sigma_ray: float = 0.003
+    sigma_dist: float = 10.0
+    sigma_pixel: float = 1.0
+    sigma_depth: float = 10.0
+    pixel_border: float = -10.0
+    depth_eps: float = 1e-6
+    filtering_mode: FilteringMode = "weighted_pointmap"
+    #: ``best_score``'s score of a pointmap: ``median`` or ``mean`` of its confidences.
+    filtering_score: str = "median"
+    #: Re-matching rounds for priors whose cross-view prediction depends on the pose guess (rgbd).
+    reassoc_iters: int = 4
+
+
+@dataclass
+class RelocConfig:
+    """Relocalisation after tracking loss (MASt3R-SLAM's ``reloc`` section)."""
+
+    min_match_frac: float = 0.3
+    strict: bool = True

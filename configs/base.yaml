@@ -62,6 +62,7 @@ dataset:
   img_size: 512
   center_principle_point: true
   square_ok: null  # square images: true keeps them square, false crops to 4:3; null: the sequence's (Aria square)
+  resize: crop  # crop: aspect ratio kept (MASt3R-SLAM); stretch: img_size x img_size (the paper's ReplicaMultiagent)
 
 matching:
   max_iter: 10

@@ -15,7 +15,7 @@ its :meth:`Config.to_dict` (a manifest's ``config``) with the same checks.
 """
 
 from gtsam_mamd import CONFIG_DIR
-from gtsam_mamd.config.dataset import DatasetConfig
+from gtsam_mamd.config.dataset import DatasetConfig, Resize
 from gtsam_mamd.config.fields import RETIRED_KEYS
 from gtsam_mamd.config.frontend import FilteringMode, MatchingConfig, RelocConfig, TrackingConfig
 from gtsam_mamd.config.graph import LocalOptConfig
@@ -28,6 +28,6 @@ from gtsam_mamd.config.server import ServerConfig
 
 __all__ = ["CONFIG_DIR", "Config", "DatasetConfig", "DenseAlignParams", "DepthNoise", "FAR_DEPTH", "FilteringMode",
            "KernelsConfig", "LocalOptConfig", "MatchingConfig", "Precision", "PriorConfig", "PriorName",
-           "RETIRED_KEYS", "RETRIEVAL_METHOD", "RGBDConfig", "RegistrationParams", "RelocConfig",
+           "RETIRED_KEYS", "RETRIEVAL_METHOD", "RGBDConfig", "RegistrationParams", "RelocConfig", "Resize",
            "RetrievalConfig", "RetrievalIndexConfig", "ServerConfig", "SimulatedNoise", "TrackingConfig",
            "apply_overrides", "load_config", "parse_override", "prior_overrides"]

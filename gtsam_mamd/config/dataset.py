@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Literal, Optional
+
+#: How an image reaches the network size (``dataset.resize``): ``crop`` keeps the aspect ratio (the long
+#: side to ``img_size``, then a centre crop to multiples of 16, as MASt3R-SLAM's code); ``stretch`` resizes
+#: straight to ``img_size`` x ``img_size`` (the paper's 512x512 for ReplicaMultiagent's 1200x680 images).
+Resize = Literal["crop", "stretch"]
 
 
 @dataclass
@@ -17,3 +22,6 @@ class DatasetConfig:
     #: Square images to the network square (True) or cropped to 4:3 as MASt3R-SLAM's code (False);
     #: None: the sequence's default (square for Aria, as the paper runs it).
     square_ok: Optional[bool] = None
+    #: ``crop`` (aspect ratio kept, as MASt3R-SLAM) or ``stretch`` (``img_size`` x ``img_size``, as the paper
+    #: runs ReplicaMultiagent: 1200x680 to 512x512), see :data:`Resize`.
+    resize: Resize = "crop"

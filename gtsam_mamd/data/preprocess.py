@@ -11,6 +11,8 @@
 4. Centre-crop each side to a multiple of 16 around ``(W // 2, H // 2)``; a square image is
    cropped to 4:3 (512x512 gives 512x384), as MASt3R-SLAM's ``resize_img`` does, unless square
    input is allowed (``square_ok``: the network takes 512x512; the Aria default, as the paper runs it).
+   ``dataset.resize: stretch`` replaces steps 3-4 by a resize straight to ``img_size`` x ``img_size``,
+   the aspect ratio not kept (the paper's 1200x680 to 512x512 for ReplicaMultiagent).
 5. Normalise to [-1, 1] (:func:`to_network_tensor`).
 
 Intrinsics follow MASt3R-SLAM with no half-pixel correction: ``fx' = fx / scale_w`` and
@@ -32,14 +34,14 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, replace
-from typing import Iterator, Optional
+from typing import Iterator, Optional, get_args
 
 import cv2
 import numpy as np
 import torch
 from PIL import Image
 
-from gtsam_mamd.config import Config, DatasetConfig
+from gtsam_mamd.config import Config, DatasetConfig, Resize
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.data.sequence import FrameSequence
@@ -94,19 +96,22 @@ class PreprocessTransform:
         return camera.with_size(w, h, camera.fx / sw, camera.fy / sh, camera.cx / sw - hw, camera.cy / sh - hh)
 
 
-def plan_transform(width: int, height: int, img_size: int = 512, square_ok: bool = False) -> PreprocessTransform:
+def plan_transform(width: int, height: int, img_size: int = 512, square_ok: bool = False,
+                   stretch: bool = False) -> PreprocessTransform:
     """The resize and crop MASt3R applies to a ``width`` x ``height`` image (no pixels needed).
 
     Examples (img_size 512): 640x480 -> 512x384; 752x480 -> 512x327 -> 512x320;
     1200x680 -> 512x290 -> 512x288; 512x512 -> 512x384, or 512x512 with ``square_ok``.
+    With ``stretch`` (``dataset.resize: stretch``) every image is resized to ``img_size`` x ``img_size``
+    whatever its aspect ratio (1200x680 -> 512x512), then cropped to multiples of 16.
     """
     if not isinstance(img_size, int) or img_size < 16:
         raise ConfigError(f"dataset.img_size must be an integer >= 16, got {img_size!r}")
     S = max(width, height)
-    W, H = (int(round(x * img_size / S)) for x in (width, height))
+    W, H = (img_size, img_size) if stretch else (int(round(x * img_size / S)) for x in (width, height))
     cx, cy = W // 2, H // 2
     halfw, halfh = ((2 * cx) // 16) * 8, ((2 * cy) // 16) * 8
-    if W == H and not square_ok:
+    if W == H and not (square_ok or stretch):
         halfh = 3 * halfw // 4
     return PreprocessTransform((int(width), int(height)), (W, H), (cx - halfw, cy - halfh, cx + halfw, cy + halfh))
 
@@ -119,11 +124,12 @@ def to_uint8(img: np.ndarray) -> np.ndarray:
     return np.clip(np.asarray(img, dtype=np.float32) * np.float32(255.0), 0.0, 255.0).astype(np.uint8)
 
 
-def resize_image(rgb: np.ndarray, img_size: int = 512,
-                 square_ok: bool = False) -> tuple[np.ndarray, PreprocessTransform]:
-    """MASt3R's resize and centre crop of an (H, W, 3) image; returns the uint8 crop and the transform."""
+def resize_image(rgb: np.ndarray, img_size: int = 512, square_ok: bool = False,
+                 stretch: bool = False) -> tuple[np.ndarray, PreprocessTransform]:
+    """MASt3R's resize and centre crop of an (H, W, 3) image (or the square resize with ``stretch``, see
+    :func:`plan_transform`); returns the uint8 crop and the transform."""
     img = to_uint8(rgb)
-    tf = plan_transform(img.shape[1], img.shape[0], img_size, square_ok)
+    tf = plan_transform(img.shape[1], img.shape[0], img_size, square_ok, stretch)
     pil = Image.fromarray(img)
     resample = Image.Resampling.LANCZOS if max(pil.size) > img_size else Image.Resampling.BICUBIC
     pil = pil.resize(tf.resized_size, resample).crop(tf.crop_box)
@@ -159,7 +165,7 @@ def preprocess(frame: Frame, cfg: Optional[DatasetConfig] = None, undistort: boo
 
     Args:
         frame: an original-resolution frame.
-        cfg: ``img_size`` and ``center_principle_point`` (defaults: 512, True).
+        cfg: ``img_size``, ``center_principle_point`` and ``resize`` (defaults: 512, True, ``crop``).
         undistort: undistort first; MASt3R-SLAM does so in calibrated mode (``use_calib``) and,
             always, for a sequence marked ``always_undistort`` (EuRoC).
         square_ok: keep a square image square instead of cropping it to 4:3.
@@ -177,7 +183,9 @@ def preprocess(frame: Frame, cfg: Optional[DatasetConfig] = None, undistort: boo
         if depth is not None:
             depth = cv2.remap(depth.astype(np.float32), mapx, mapy, cv2.INTER_NEAREST,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-    out_rgb, tf = resize_image(rgb, cfg.img_size, square_ok)
+    if cfg.resize not in get_args(Resize):
+        raise ConfigError(f"dataset.resize must be one of {', '.join(get_args(Resize))}, got {cfg.resize!r}")
+    out_rgb, tf = resize_image(rgb, cfg.img_size, square_ok, stretch=cfg.resize == "stretch")
     out_depth = None if depth is None else resample_depth(depth, tf)
     return replace(frame, rgb=out_rgb, depth=out_depth, camera=tf.camera(camera), encoding=None), tf
 

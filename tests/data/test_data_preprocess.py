@@ -11,7 +11,7 @@ from PIL import Image
 
 from tests.data.data_layouts import write_euroc
 
-from gtsam_mamd.config import Config, DatasetConfig
+from gtsam_mamd.config import Config, DatasetConfig, load_config
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.data.loaders.tum_rgbd import FREIBURG_CAMERAS
@@ -59,6 +59,24 @@ def test_square_ok_keeps_square_images_square(img_size):
     assert plan_transform(640, 480, square_ok=True).network_size == (512, 384)  # only square images change
     out, _ = preprocess(frame_of(512, 512), DatasetConfig(img_size=img_size), square_ok=True)
     assert out.rgb.shape == (img_size, img_size, 3)
+
+
+def test_stretch_resizes_replica_to_the_papers_square():
+    """``dataset.resize: stretch``: 1200x680 to 512x512 as the paper, projections kept; ``crop`` stays the default."""
+    f = frame_of(1200, 680, depth=np.full((680, 1200), 2.0, np.float32))
+    out, tf = preprocess(f, load_config(overrides=["dataset.resize=stretch"]).dataset)
+    assert tf.resized_size == tf.network_size == (512, 512) and out.rgb.shape == (512, 512, 3)
+    assert out.depth.shape == (512, 512)
+    X = np.array([[0.3, -0.2, 2.0], [-0.5, 0.4, 3.0]])
+    project = lambda K, P: (P @ K.T)[:, :2] / P[:, 2:]  # noqa: E731
+    np.testing.assert_allclose(tf.to_original(project(out.camera.K, X)), project(f.camera.K, X), atol=1e-9)
+    np.testing.assert_allclose([out.camera.fx / f.camera.fx, out.camera.fy / f.camera.fy], [512 / 1200, 512 / 680])
+    assert preprocess(f)[1].network_size == (512, 288) and DatasetConfig().resize == "crop"
+    assert plan_transform(512, 512, stretch=True).network_size == (512, 512)
+    with pytest.raises(ConfigError, match="dataset.resize"):
+        load_config(overrides=["dataset.resize=squash"])
+    with pytest.raises(ConfigError, match="dataset.resize"):
+        preprocess(f, DatasetConfig(resize="squash"))
 
 
 @pytest.mark.parametrize("size,expected", [((640, 480), (160, 112)), ((752, 480), (160, 96)),

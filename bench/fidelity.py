@@ -79,7 +79,7 @@ def _recon(submap: Path, spec, protocols: dict, calibrated_too: bool = False) ->
     from gtsam_mamd.config import load_config
     from gtsam_mamd.eval.ate import Trajectory, ate
     from gtsam_mamd.eval.recon import evaluate_reconstruction, voxel_downsample
-    from gtsam_mamd.eval.run_eval import keyframe_gt_cloud
+    from gtsam_mamd.eval.ground_truth import keyframe_gt_cloud
     from gtsam_mamd.submap.reader import read_submap
     from gtsam_mamd.submap.writer import map_points
 

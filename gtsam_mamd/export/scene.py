@@ -21,7 +21,8 @@ from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.preprocess import network_frames
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.errors import DataError
-from gtsam_mamd.eval.run_eval import ground_truths, keyframe_alignment
+from gtsam_mamd.eval.ground_truth import ground_truths
+from gtsam_mamd.eval.run_metrics import keyframe_alignment
 from gtsam_mamd.server.format import KEYFRAME_SCALES, TRANSFORMS, Run, open_run
 from gtsam_mamd.submap.format import Manifest, SubmapData
 from gtsam_mamd.submap.reader import read_submap

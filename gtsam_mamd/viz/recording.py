@@ -24,7 +24,7 @@ import rerun as rr
 from factors import sim3
 from gtsam_mamd.errors import DataError, MamdError
 from gtsam_mamd.eval.ate import Trajectory, joint_ate
-from gtsam_mamd.eval.run_eval import locate_ground_truth
+from gtsam_mamd.eval.ground_truth import locate_ground_truth
 from gtsam_mamd.server.format import REPORT, TRANSFORMS, RunAgent, open_run
 from gtsam_mamd.submap.format import MANIFEST, STATUS_CODES, Manifest, SubmapData
 from gtsam_mamd.submap.reader import read_submap

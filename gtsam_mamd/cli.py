@@ -5,16 +5,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from typing import Callable, Optional, Sequence
+from typing import Optional, Sequence
 
 from gtsam_mamd import __version__
+from gtsam_mamd.commands.options import Command
 from gtsam_mamd.errors import MamdError
 
-Command = Callable[[argparse.Namespace], int]
-
-
 #: The command modules of :mod:`gtsam_mamd.commands`, in ``--help`` order; each has
-#: ``register(subparsers)``, which sets the parser's ``func``.
+#: ``register(subparsers)``, which makes its parser with :func:`gtsam_mamd.commands.options.add_command`.
 COMMANDS = ("agent", "fuse", "run", "eval", "demo", "synth", "view", "export")
 
 

@@ -5,15 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from gtsam_mamd.commands.options import add_run_options, add_viz_options, run_config, viz_options
+from gtsam_mamd.commands.options import add_command, add_run_options, add_viz_options, run_config, viz_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "agent", help="run one agent's local SLAM on a sequence and write its submap",
-        description="Track a sequence with a pointmap prior (MASt3R-SLAM's frontend), build the local keyframe "
-                    "graph with retrieval loop edges, and publish the submap the server fuses: manifest.json, "
-                    "keyframes.txt, trajectory.txt (TUM, all frames), map.ply and the keyframe payload.")
+    p = add_command(sub, "agent", cmd_agent)
     p.add_argument("--seq", required=True, help="registered sequence name (configs/sequences.yaml) or a path")
     p.add_argument("--format", default=None, help="dataset format when --seq is a path (default: detected)")
     p.add_argument("--out", required=True, help="submap folder (a path or an fsspec URL such as s3://bucket/run/a1)")
@@ -24,10 +20,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="start from the ground-truth pose of the first frame (shared-origin benchmarks)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_viz_options(p)
-    p.set_defaults(func=cmd_agent)
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
+    """Run one agent's local SLAM on a sequence and write its submap.
+
+    Track a sequence with a pointmap prior (MASt3R-SLAM's frontend), build the local keyframe graph with
+    retrieval loop edges, and publish the submap the server fuses: manifest.json, keyframes.txt,
+    trajectory.txt (TUM, all frames), map.ply and the keyframe payload.
+    """
     from gtsam_mamd.agent.run import run_agent
     from gtsam_mamd.data.registry import resolve_sequence
     from gtsam_mamd.prior import make_prior

@@ -5,23 +5,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gtsam_mamd.commands.options import add_command, add_data_root
 from gtsam_mamd.errors import DataError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "eval", help="evaluate a run (ATE, reconstruction, runtime, plots) or tabulate several",
-        description="--run DIR: evaluate one agent's submap or a fused folder against the ground truth of the "
-                    "agents' sequences (re-opened from the manifests) and write eval.json, table.md, "
-                    "trajectories.png and map.png. --table: merge several eval.json into the paper's tables, "
-                    "with the published baselines of configs/baselines.yaml.")
+    p = add_command(sub, "eval", cmd_eval)
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--run", metavar="DIR", help="a submap folder or a fused folder (path or fsspec URL)")
     what.add_argument("--table", nargs="+", metavar="RUN", help="eval.json files (or folders holding one)")
     p.add_argument("--gt", nargs="+", action="extend", default=None, metavar="[AGENT=]FILE",
                    help="ground-truth TUM files overriding the sequences' poses: AGENT=FILE, or one plain file "
                         "per agent in the run's order")
-    p.add_argument("--data-root", default=None, metavar="DIR", help="dataset root (default: $MAMD_DATA, else ./data)")
+    add_data_root(p)
     p.add_argument("--out", default=None, metavar="DIR",
                    help="--run: output folder (default: the run folder); --table: write the Markdown here (a file)")
     p.add_argument("--sequence", default=None, metavar="NAME",
@@ -46,7 +42,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--table: trajectory alignment (default: %(default)s)")
     p.add_argument("--mode", choices=("per_agent", "joint"), default="per_agent",
                    help="--table: each agent aligned separately (the paper's tables) or one alignment for all")
-    p.set_defaults(func=cmd_eval)
 
 
 def _baselines_file(args: argparse.Namespace):
@@ -58,6 +53,12 @@ def _baselines_file(args: argparse.Namespace):
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    """Evaluate a run (ATE, reconstruction, runtime, plots) or tabulate several.
+
+    --run DIR: evaluate one agent's submap or a fused folder against the ground truth of the agents' sequences
+    (re-opened from the manifests) and write eval.json, table.md, trajectories.png and map.png. --table: merge
+    several eval.json into the paper's tables, with the published baselines of configs/baselines.yaml.
+    """
     if args.run is not None:
         return _cmd_run(args)
     return _cmd_table(args)

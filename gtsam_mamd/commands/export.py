@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from gtsam_mamd.commands.options import add_command, add_data_root
 from gtsam_mamd.errors import ConfigError
 
 
@@ -11,12 +12,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     from gtsam_mamd.export import DEFAULT_STRIDE, FORMATS
     from gtsam_mamd.submap.format import PLY_CONF_THRESHOLD
 
-    p = sub.add_parser(
-        "export", help="export a submap or a fused run for COLMAP, nerfstudio (splatfacto), depth, PLY, TUM, KITTI",
-        description="Write RUN (an agent's submap or the server's fused folder) in a format other tools read: "
-                    "colmap (sparse/0 model + images), nerfstudio (transforms.json + images + depth + points.ply), "
-                    "depth (uint16 mm PNGs + confidence), ply (map and one cloud per agent), tum or kitti (every "
-                    "frame's pose). export.json says whether the units are metres or the run is scale-ambiguous.")
+    p = add_command(sub, "export", cmd_export)
     p.add_argument("run", metavar="RUN", help="a submap folder or a fused folder (path or fsspec URL)")
     p.add_argument("--format", required=True, choices=FORMATS, dest="fmt")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (path or fsspec URL)")
@@ -30,11 +26,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "re-read from the agents' sequences)")
     p.add_argument("--align-to-gt", action="store_true",
                    help="apply the evaluation's Sim(3) onto the ground truth (sequences re-opened from the manifests)")
-    p.add_argument("--data-root", default=None, metavar="DIR", help="dataset root (default: $MAMD_DATA, else ./data)")
-    p.set_defaults(func=cmd_export)
+    add_data_root(p)
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    """Export a submap or a fused run for COLMAP, nerfstudio (splatfacto), depth, PLY, TUM, KITTI.
+
+    Write RUN (an agent's submap or the server's fused folder) in a format other tools read: colmap (sparse/0
+    model + images), nerfstudio (transforms.json + images + depth + points.ply), depth (uint16 mm PNGs +
+    confidence), ply (map and one cloud per agent), tum or kitti (every frame's pose). export.json says
+    whether the units are metres or the run is scale-ambiguous.
+    """
     from gtsam_mamd.export.run import export_run
 
     if args.stride < 1:

@@ -5,16 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from gtsam_mamd.commands.options import add_run_options, add_viz_options, run_config, viz_options
+from gtsam_mamd.commands.options import add_command, add_run_options, add_viz_options, run_config, viz_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "fuse", help="fuse the agents' submaps into one globally consistent map",
-        description="Read every agent's submap, find intra- and inter-agent loops by retrieval, verify them with the "
-                    "prior's dense matches, align the agents by RANSAC Sim(3), solve one global GTSAM graph with "
-                    "false-loop rejection, and write per-agent TUM trajectories, map.ply, transforms.json and "
-                    "report.json. A corrupt or missing submap is reported and left out.")
+    p = add_command(sub, "fuse", cmd_fuse)
     p.add_argument("--agents", nargs="+", required=True, metavar="SUBMAP",
                    help="submap folders (paths or fsspec URLs); the first usable one is the reference agent")
     p.add_argument("--out", required=True, help="output folder (a path or an fsspec URL)")
@@ -34,7 +29,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="keep every decoded keyframe pair in DIR (a path or fsspec URL), so that a restarted fuse "
                         "decodes none again (default with --watch: OUT/pair_cache; without: no cache kept)")
-    p.set_defaults(func=cmd_fuse)
 
 
 def _recorded_prior(urls: list[str]) -> str:
@@ -56,6 +50,13 @@ def _recorded_prior(urls: list[str]) -> str:
 
 
 def cmd_fuse(args: argparse.Namespace) -> int:
+    """Fuse the agents' submaps into one globally consistent map.
+
+    Read every agent's submap, find intra- and inter-agent loops by retrieval, verify them with the prior's
+    dense matches, align the agents by RANSAC Sim(3), solve one global GTSAM graph with false-loop rejection,
+    and write per-agent TUM trajectories, map.ply, transforms.json and report.json. A corrupt or missing
+    submap is reported and left out.
+    """
     from gtsam_mamd.viz.hooks import open_viz
 
     viz_opts = viz_options(args, args.out)

@@ -1,11 +1,39 @@
-"""Options shared by the commands that run SLAM."""
+"""What the command modules share: their parser from the command's docstring, and the options of the
+commands that run SLAM, read data or log for the viewer.
+
+A command module has ``register(subparsers)``, which calls :func:`add_command` with its ``cmd_NAME``
+function and adds its own arguments; the function's docstring is the command's help (its first line)
+and description (the rest).
+"""
 
 from __future__ import annotations
 
 import argparse
-from typing import get_args
+import inspect
+from typing import Callable, get_args
 
 from gtsam_mamd.config import PriorName
+
+#: What a command runs: the parsed arguments in, the exit status out.
+Command = Callable[[argparse.Namespace], int]
+
+
+def add_command(sub: argparse._SubParsersAction, name: str, func: Command) -> argparse.ArgumentParser:
+    """The parser of ``gtsam-mamd NAME``, which runs ``func``: the first line of ``func``'s docstring (its
+    first letter lower-cased, its full stop dropped) is the help in the command list, the rest the
+    description."""
+    doc = inspect.getdoc(func)
+    if not doc:
+        raise TypeError(f"command {name}: {func.__qualname__} needs a docstring (its help and description)")
+    first, _, rest = doc.partition("\n\n")
+    p = sub.add_parser(name, help=first[:1].lower() + first[1:].rstrip("."), description=" ".join(rest.split()))
+    p.set_defaults(func=func)
+    return p
+
+
+def add_data_root(p: argparse.ArgumentParser, what: str = "dataset root") -> None:
+    """``--data-root DIR``: ``what`` the folder is (its default, ``$MAMD_DATA`` else ``./data``, is added)."""
+    p.add_argument("--data-root", default=None, metavar="DIR", help=f"{what} (default: $MAMD_DATA, else ./data)")
 
 
 def add_run_options(p: argparse.ArgumentParser,
@@ -28,7 +56,7 @@ def add_run_options(p: argparse.ArgumentParser,
     p.add_argument("--calib", action="store_true", help="calibrated mode (configs/calib.yaml unless --config)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="override one config key, e.g. --set tracking.huber=2.0 (repeatable)")
-    p.add_argument("--data-root", default=None, metavar="DIR", help="dataset root (default: $MAMD_DATA, else ./data)")
+    add_data_root(p)
     p.add_argument("--device", default=None,
                    help="torch device (default: prior.device, else cuda if available, else cpu)")
     p.add_argument("--seed", type=int, default=None, help="seed of the simulated prior (default: prior.seed, 0)")

@@ -5,15 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gtsam_mamd.commands.options import add_run_options, add_viz_options, run_overrides, viz_options
+from gtsam_mamd.commands.options import add_command, add_run_options, add_viz_options, run_overrides, viz_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "run", help="run several agents in parallel, fuse their submaps and evaluate",
-        description="Run one agent per sequence (a local process pool, or Ray tasks with --ray), then the "
-                    "server's fusion of every published submap, then the evaluation. Writes OUT/agents/<seq>/, "
-                    "OUT/fused/ and OUT/run.json. OUT may be an fsspec URL (s3://..., gs://...).")
+    p = add_command(sub, "run", cmd_run)
     p.add_argument("--seqs", nargs="+", required=True, metavar="SEQ", help="sequences, one agent each")
     p.add_argument("--format", default=None, help="dataset format when the sequences are paths")
     p.add_argument("--out", required=True, help="run folder (path or fsspec URL)")
@@ -28,10 +24,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-eval", action="store_true", help="skip the evaluation")
     add_run_options(p)
     add_viz_options(p)
-    p.set_defaults(func=cmd_run)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """Run several agents in parallel, fuse their submaps and evaluate.
+
+    Run one agent per sequence (a local process pool, or Ray tasks with --ray), then the server's fusion of
+    every published submap, then the evaluation. Writes OUT/agents/<seq>/, OUT/fused/ and OUT/run.json. OUT
+    may be an fsspec URL (s3://..., gs://...).
+    """
     from gtsam_mamd.config import prior_overrides
     from gtsam_mamd.pipeline.jobs import RunOptions
     from gtsam_mamd.pipeline.run import run_pipeline

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from gtsam_mamd.commands.options import add_command, add_data_root
 from gtsam_mamd.errors import MamdError
 
 
@@ -18,14 +19,10 @@ def _size_arg(text: str) -> tuple[int, int]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "synth", help="render the synthetic multi-agent RGB-D benchmark scene",
-        description="Build a procedural furnished room and render each agent's RGB-D sequence with ground-truth "
-                    "poses, in the ReplicaMultiagent layout (OUT/SCENE/SCENE_partK/...), plus gt_mesh.ply and "
-                    "scene.json. An identical existing scene is kept.")
+    p = add_command(sub, "synth", cmd_synth)
     p.add_argument("--out", type=str, default=None,
                    help="dataset folder (default: DATA_ROOT/SynthMultiagent, where the synth_agentK sequences look)")
-    p.add_argument("--data-root", type=str, default=None, help="data root (default: $MAMD_DATA, else ./data)")
+    add_data_root(p, "data root")
     p.add_argument("--scene", default="synth_room", help="scene folder name (default: %(default)s)")
     p.add_argument("--agents", type=int, default=3, help="number of agents, 1-16 (default: %(default)s)")
     p.add_argument("--frames", type=int, default=300, help="frames per agent (default: %(default)s)")
@@ -34,10 +31,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing scene made with other parameters")
     p.add_argument("--contact-sheet", metavar="PNG", default=None,
                    help="also write a PNG grid of a few frames per agent")
-    p.set_defaults(func=cmd_synth)
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
+    """Render the synthetic multi-agent RGB-D benchmark scene.
+
+    Build a procedural furnished room and render each agent's RGB-D sequence with ground-truth poses, in the
+    ReplicaMultiagent layout (OUT/SCENE/SCENE_partK/...), plus gt_mesh.ply and scene.json. An identical
+    existing scene is kept.
+    """
     from gtsam_mamd.data.synth import default_output_dir, generate_scene, write_contact_sheet
 
     out = args.out if args.out is not None else default_output_dir(args.data_root)

@@ -5,15 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from gtsam_mamd.commands.options import add_command, add_data_root
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "view", help="view a run in rerun: an .rrd recording, a submap, a fused folder or a run folder",
-        description="Open a recording (.rrd), or build one from saved outputs (a submap folder: trajectory, "
-                    "keyframe pointmaps and graph edges; a fused folder: every agent's submap, the fused "
-                    "trajectories and map and the edges of report.json by status; the ground truth when the "
-                    "sequences are found) and open it in rerun's native viewer, or with --web serve rerun's web "
-                    "viewer on localhost and print its URL. Needs pip install 'gtsam-mamd[viz]'.")
+    p = add_command(sub, "view", cmd_view)
     p.add_argument("path", metavar="PATH", help="an .rrd file, a submap folder, a fused folder or a run folder")
     p.add_argument("--web", action="store_true", help="serve the web viewer on localhost and print the URL")
     p.add_argument("--port", type=int, default=None, metavar="N", help="--web: HTTP port (default: 9090)")
@@ -21,12 +17,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--web: port of the recording's gRPC server (default: 9876)")
     p.add_argument("--save", default=None, metavar="FILE.rrd",
                    help="write the built recording here and exit, without opening a viewer")
-    p.add_argument("--data-root", default=None, metavar="DIR",
-                   help="where the sequences are, for the ground truth (default: $MAMD_DATA, else ./data)")
-    p.set_defaults(func=cmd_view)
+    add_data_root(p, "where the sequences are, for the ground truth")
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    """View a run in rerun: an .rrd recording, a submap, a fused folder or a run folder.
+
+    Open a recording (.rrd), or build one from saved outputs (a submap folder: trajectory, keyframe pointmaps
+    and graph edges; a fused folder: every agent's submap, the fused trajectories and map and the edges of
+    report.json by status; the ground truth when the sequences are found) and open it in rerun's native
+    viewer, or with --web serve rerun's web viewer on localhost and print its URL. Needs pip install
+    'gtsam-mamd[viz]'.
+    """
     import tempfile
     from pathlib import Path
 

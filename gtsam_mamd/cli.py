@@ -5,14 +5,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 from gtsam_mamd import __version__
-from gtsam_mamd.commands.options import Command
 from gtsam_mamd.errors import MamdError
 
+Command = Callable[[argparse.Namespace], int]
+
+
 #: The command modules of :mod:`gtsam_mamd.commands`, in ``--help`` order; each has
-#: ``register(subparsers)``, which makes its parser with :func:`gtsam_mamd.commands.options.add_command`.
+#: ``register(subparsers)``, which sets the parser's ``func``.
 COMMANDS = ("agent", "fuse", "run", "eval", "demo", "synth", "view", "export")
 
 

@@ -14,11 +14,9 @@ from typing import Callable, get_args
 
 from gtsam_mamd.config import PriorName
 
-#: What a command runs: the parsed arguments in, the exit status out.
-Command = Callable[[argparse.Namespace], int]
 
-
-def add_command(sub: argparse._SubParsersAction, name: str, func: Command) -> argparse.ArgumentParser:
+def add_command(sub: argparse._SubParsersAction, name: str,
+                func: Callable[[argparse.Namespace], int]) -> argparse.ArgumentParser:
     """The parser of ``gtsam-mamd NAME``, which runs ``func``: the first line of ``func``'s docstring (its
     first letter lower-cased, its full stop dropped) is the help in the command list, the rest the
     description."""

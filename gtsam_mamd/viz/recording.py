@@ -24,13 +24,13 @@ import rerun as rr
 from factors import sim3
 from gtsam_mamd.errors import DataError, MamdError
 from gtsam_mamd.eval.ate import Trajectory, joint_ate
-from gtsam_mamd.eval.run_eval import locate_ground_truth
+from gtsam_mamd.eval.ground_truth import locate_ground_truth
 from gtsam_mamd.server.format import REPORT, TRANSFORMS, RunAgent, open_run
 from gtsam_mamd.submap.format import MANIFEST, STATUS_CODES, Manifest, SubmapData
 from gtsam_mamd.submap.reader import read_submap
 from gtsam_mamd.submap.store import Store
 from gtsam_mamd.viz import entities as E
-from gtsam_mamd.viz.hooks import DEFAULT_RECORDING, VizOptions
+from gtsam_mamd.viz.options import DEFAULT_RECORDING, VizOptions
 
 #: At most this many trajectory updates per agent in a replayed submap (the last frame always).
 TRAJECTORY_UPDATES = 200

@@ -24,4 +24,8 @@ python -m pip install -q --upgrade pip
 # A torch already in the environment (e.g. a CUDA build installed first) is kept.
 python -c "import torch" 2>/dev/null || python -m pip install -q "torch==2.13.0"
 python -m pip install -q -e ".[test${EXTRAS:+,$EXTRAS}]"
+# Build the compiled kernels once, here and one module after the other, rather than in the first run.
+if python -c "import numba" 2>/dev/null; then
+    gtsam-mamd kernels --compile
+fi
 echo "setup: done; activate with '. .venv/bin/activate'"

@@ -5,22 +5,24 @@ from __future__ import annotations
 import argparse
 import shutil
 
+from gtsam_mamd.commands.options import add_command
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "kernels", help="show or build the compiled CPU kernels' cache (numba, the 'fast' extra)",
-        description="The compiled kernels (numba) are built once per install and CPU into a cache of the project's "
-                    "own ($GTSAM_MAMD_CACHE_DIR, default ~/.cache/gtsam-mamd), under an inter-process lock, so "
-                    "that any number of processes can start cold at once. Without options: show the cache and "
-                    "each module's state.")
+    p = add_command(sub, "kernels", cmd_kernels)
     p.add_argument("--compile", action="store_true",
                    help="build (or load) every kernel module now, one after the other, and print the time of each")
     p.add_argument("--clear", action="store_true",
                    help="delete the cached kernels of every numba version and CPU first")
-    p.set_defaults(func=cmd_kernels)
 
 
 def cmd_kernels(args: argparse.Namespace) -> int:
+    """Show or build the compiled CPU kernels' cache (numba, the 'fast' extra).
+
+    The compiled kernels are built once per install and CPU into a cache of the project's own
+    ($GTSAM_MAMD_CACHE_DIR, default ~/.cache/gtsam-mamd), under an inter-process lock, so that any number of
+    processes can start cold at once. Without options: show the cache and each module's state.
+    """
     from factors import jit
     from gtsam_mamd import kernels
 

@@ -22,27 +22,39 @@ number of rows GTSAM sees (8 compressed), not the number of residuals: use :meth
 
 Memory: the data and the callback live in a :class:`DenseResiduals` object that never refers
 back to the factor, so a factor dropped with its graph is freed (a callback bound to the factor
-itself would form a reference cycle through C++ that Python's collector cannot see).
+itself would form a reference cycle through C++ that Python's collector cannot see). A graph
+entry whose Python object is gone is a plain ``gtsam.CustomFactor``; :func:`dense_factor` finds
+its data again by asking the callback, so nothing needs to be registered or kept.
+
+Backends: ``"fast"`` (compiled CPU kernels, numba), ``"numpy"`` (the kernels of
+:mod:`factors.kernels` on numpy float64 arrays; no torch or numba needed) and ``"torch"`` (the
+same kernels on torch tensors, any dtype and device). ``"auto"`` takes ``fast`` when numba is
+installed and the factor is compressed on the CPU, else ``numpy``, or ``torch`` when a torch
+``dtype`` or a device other than the CPU was asked for.
 """
 
 from __future__ import annotations
 
 import copy
-from typing import Optional, Sequence
+import threading
+from typing import Any, Optional, Sequence
 
 import gtsam
 import numpy as np
-import torch
 
-from . import fast
+from . import arrays, fast
+from .inputs import distinct_keys, number
 from .kernels import normal_equations
 from .robust import LOSS_CODES, irls_weight, rho
-from .inputs import key, number
 from .sim3 import inverse, to_gtsam
 
 #: Rows of a compressed factor: 7 pose directions plus the residual norm.
 COMPRESSED_DIM = 8
-BACKENDS = ("auto", "fast", "torch")
+BACKENDS = ("auto", "fast", "numpy", "torch")
+#: What to install for the compiled kernels.
+FAST_EXTRA = "pip install 'gtsam-dense-factors[fast]'"
+
+_probe = threading.local()
 
 
 def gram_sqrt(G: np.ndarray) -> np.ndarray:
@@ -65,22 +77,34 @@ def gram_sqrt(G: np.ndarray) -> np.ndarray:
     return (V * np.sqrt(np.clip(lam, 0.0, None))).T
 
 
+def _device(device) -> str:
+    """``"cpu"`` for None or the CPU, else torch's name of the device (imports torch)."""
+    if device is None or (isinstance(device, str) and device == "cpu"):
+        return "cpu"
+    return str(arrays.torch(f"device={device!r}").device(device))
+
+
 class DenseResiduals:
     """The data, parameters and GTSAM callback of one dense factor (no reference to the factor).
 
     Subclasses set ``rows``, ``names`` (row names), the numpy data arrays listed in ``arrays``,
-    and implement :meth:`torch_residual` and :meth:`fast_gram`.
+    and implement :meth:`kernel_residual` and :meth:`fast_system`. ``factor_type`` is the factor
+    class that wraps this object (a class, not an instance).
     """
 
     rows: int
     names: tuple[str, ...]
     arrays: tuple[str, ...]
     params: tuple[str, ...] = ()
+    #: Whether matches can drop out at evaluation time (projections outside the image).
+    masks_at_evaluation = False
+    factor_type: type = None
 
     def __init__(self, keys: Sequence[int], T_wi: Optional[np.ndarray], sigmas: np.ndarray, loss: str,
-                 k: float, compress: bool, weight: float, dtype: torch.dtype, device, backend: str):
-        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
-            raise TypeError(f"dtype must be a torch floating dtype, got {dtype!r}")
+                 k: float, compress: bool, weight: float, effective_matches: Optional[float], dtype, device,
+                 backend: str):
+        if dtype is not None and not (arrays.is_torch_dtype(dtype) and dtype.is_floating_point):
+            raise TypeError(f"dtype must be None (float64) or a torch floating dtype, got {dtype!r}")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.keys = [int(k_) for k_ in keys]
@@ -89,11 +113,18 @@ class DenseResiduals:
         self.loss, self.k = loss, float(k)
         self.compress = bool(compress)
         self.weight = float(weight)
+        self.effective_matches = effective_matches
         self.dtype = dtype
-        self.device = torch.device(device)
+        self.device = _device(device)
         if backend == "fast" and not fast.AVAILABLE:
-            raise ValueError("backend='fast' needs numba (pip install gtsam-mamd[fast])")
+            raise ValueError(f"backend='fast' needs numba, which is not installed: {FAST_EXTRA}")
+        if backend == "torch":
+            arrays.torch("backend='torch'")
+        if backend == "numpy" and (self.device != "cpu" or (dtype is not None and str(dtype) != "torch.float64")):
+            raise ValueError(f"backend='numpy' computes in float64 on the CPU; got dtype={dtype!r}, "
+                             f"device={self.device!r} (use backend='torch')")
         self.backend = backend
+        self.last_pose: Optional[np.ndarray] = None
         self._torch: Optional[dict] = None
         self._S_iw: Optional[gtsam.Similarity3] = None
 
@@ -103,13 +134,30 @@ class DenseResiduals:
         return len(self.sqrt_info)
 
     @property
+    def dim(self) -> int:
+        """Rows GTSAM sees: 8 compressed, ``rows * n`` dense."""
+        return COMPRESSED_DIM if self.compress else self.rows * self.n
+
+    @property
+    def kernel(self) -> str:
+        """The kernels this factor computes with: ``"fast"``, ``"numpy"`` or ``"torch"``."""
+        cpu = self.device.split(":")[0] == "cpu"
+        if self.backend in ("auto", "fast") and self.compress and fast.AVAILABLE and cpu:
+            return "fast"
+        if self.backend == "numpy" or (self.backend in ("auto", "fast") and self.dtype is None and cpu):
+            return "numpy"
+        return "torch"
+
+    @property
     def use_fast(self) -> bool:
-        return self.compress and self.backend != "torch" and fast.AVAILABLE and self.device.type == "cpu"
+        return self.kernel == "fast"
 
     def tensors(self) -> dict:
-        """The data arrays as torch tensors of the factor's dtype and device (cached)."""
+        """The data arrays as torch tensors of the factor's dtype (float64 if None) and device (cached)."""
         if self._torch is None:
-            self._torch = {name: torch.as_tensor(getattr(self, name), dtype=self.dtype, device=self.device)
+            torch = arrays.torch()
+            dtype = self.dtype or torch.float64
+            self._torch = {name: torch.as_tensor(getattr(self, name), dtype=dtype, device=self.device)
                            for name in self.arrays}
         return self._torch
 
@@ -117,12 +165,7 @@ class DenseResiduals:
         state = dict(self.__dict__)
         state["_torch"] = None
         state["_S_iw"] = None
-        state["device"] = str(self.device)
         return state
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        self.device = torch.device(state["device"])
 
     def copy(self, keys: Optional[Sequence[int]] = None) -> "DenseResiduals":
         """A copy sharing the (never modified) data arrays, with its own parameters."""
@@ -132,15 +175,20 @@ class DenseResiduals:
         return other
 
     # ---- maths -----------------------------------------------------------------------------
-    def torch_residual(self, T_ij: torch.Tensor, jacobian: bool
-                       ) -> tuple[torch.Tensor, Optional[torch.Tensor], torch.Tensor]:
-        """Residuals (N, C), Jacobians (N, C, 7) or None, and sqrt-information (N, C)."""
+    def kernel_residual(self, data: dict, T_ij: Any, jacobian: bool) -> tuple[Any, Optional[Any], Any]:
+        """Residuals (N, C), Jacobians (N, C, 7) or None, and sqrt-information (N, C) (0 where a
+        match is excluded) from ``data`` (the arrays, numpy or torch) at ``T_ij`` of the same type."""
         raise NotImplementedError
 
     def fast_system(self, M: np.ndarray, Ad: Optional[np.ndarray], jacobian: bool) -> "fast.System":
         """The compiled compressed system at ``T_ij`` given as ``Similarity3.matrix()`` M
         (see :mod:`factors.fast`), weighted by ``self.weight``."""
         raise NotImplementedError
+
+    def evaluate(self, T_ij: Any, jacobian: bool, use_torch: bool) -> tuple[Any, Optional[Any], Any]:
+        """:meth:`kernel_residual` at the (4, 4) ``T_ij``, on torch tensors or on numpy arrays."""
+        data = self.tensors() if use_torch else {name: getattr(self, name) for name in self.arrays}
+        return self.kernel_residual(data, arrays.as_like(T_ij, data["sqrt_info"]), jacobian)
 
     def relative(self, values: gtsam.Values) -> gtsam.Similarity3:
         """``T_ij = T_wi^-1 T_wj`` as a ``gtsam.Similarity3``, from the values (or the fixed anchor)."""
@@ -155,22 +203,33 @@ class DenseResiduals:
         M = self.relative(values).matrix()
         return M / M[3, 3]
 
-    def whitened(self, values: gtsam.Values) -> torch.Tensor:
+    def whitened(self, values: gtsam.Values, use_torch: bool) -> Any:
         """Whitened residuals ``s e`` (N, C) at ``values`` (0 for excluded components)."""
-        T = torch.as_tensor(self.relative_pose(values), dtype=self.dtype, device=self.device)
-        e, _, s = self.torch_residual(T, jacobian=False)
+        e, _, s = self.evaluate(self.relative_pose(values), False, use_torch)
         return s * e
+
+    def active(self, T_ij: np.ndarray) -> int:
+        """Matches with at least one weighted, valid component at ``T_ij`` (4, 4)."""
+        if not self.masks_at_evaluation:
+            return int((self.sqrt_info > 0).any(axis=1).sum())
+        _, _, s = self.evaluate(T_ij, False, self.kernel == "torch")
+        return int((arrays.to_numpy(s) > 0).any(axis=1).sum())
 
     def cost(self, values: gtsam.Values) -> float:
         """The robust cost ``weight * sum rho(s e)``."""
         if self.use_fast:
             return self.fast_system(self.relative(values).matrix(), None, False).cost
-        return float(self.weight * rho(self.whitened(values).double(), self.k, self.loss).sum())
+        b = arrays.to_numpy(self.whitened(values, self.kernel == "torch"))
+        return float(self.weight * rho(b, self.k, self.loss).sum())
 
     def __call__(self, this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
         """GTSAM's error function: residual rows, and Jacobians into ``H`` when it is a list."""
+        if getattr(_probe, "active", False):
+            _probe.found = self
+            return np.zeros(self.dim)
         S_ij = self.relative(values)
         M = S_ij.matrix()
+        self.last_pose = M / M[3, 3]
         two_keys = self.T_wi is None
         if self.use_fast:
             Ad = S_ij.inverse().AdjointMap() if H is not None and two_keys else None
@@ -188,24 +247,24 @@ class DenseResiduals:
             R = gram_sqrt(out.G)
             err, Hj = R[:, 7].copy(), R[:, :7]
         else:
-            T_t = torch.as_tensor(M / M[3, 3], dtype=self.dtype, device=self.device)
-            e, J, s = self.torch_residual(T_t, jacobian=H is not None)
+            e, J, s = self.evaluate(self.last_pose, H is not None, self.kernel == "torch")
             b = s * e
             if H is None:
-                r = self.weight * rho(b.double(), self.k, self.loss)
+                r = self.weight * rho(arrays.float64(b), self.k, self.loss)
                 if self.compress:
                     out = np.zeros(COMPRESSED_DIM)
                     out[-1] = np.sqrt(2.0 * float(r.sum()))
                     return out
-                return (torch.sign(b) * torch.sqrt(2.0 * r)).reshape(-1).cpu().double().numpy()
+                ns = arrays.namespace(b)
+                return arrays.to_numpy(ns.sign(b) * ns.sqrt(2.0 * r)).reshape(-1)
             if self.compress:
                 G, _ = normal_equations(e, J, s, self.k, self.loss)
-                R = gram_sqrt(self.weight * G.cpu().double().numpy())
+                R = gram_sqrt(self.weight * arrays.to_numpy(G))
                 err, Hj = R[:, 7].copy(), R[:, :7]
             else:
-                sw = torch.sqrt(self.weight * irls_weight(b, self.k, self.loss)) * s
-                err = (sw * e).reshape(-1).cpu().double().numpy()
-                Hj = (sw[..., None] * J).reshape(-1, 7).cpu().double().numpy()
+                sw = arrays.namespace(b).sqrt(self.weight * irls_weight(b, self.k, self.loss)) * s
+                err = arrays.to_numpy(sw * e).reshape(-1)
+                Hj = arrays.to_numpy(sw[..., None] * J).reshape(-1, 7)
         if two_keys:
             H[0] = -Hj @ S_ij.inverse().AdjointMap()
             H[1] = np.ascontiguousarray(Hj)
@@ -216,6 +275,33 @@ class DenseResiduals:
     @property
     def loss_code(self) -> int:
         return LOSS_CODES[self.loss]
+
+
+def dense_factor(f) -> Optional["DenseMatchFactor"]:
+    """Our Python factor behind a graph entry, or None when ``f`` is not a dense factor.
+
+    ``graph.at(i)`` returns the Python object of a dense factor while something references it,
+    and a plain ``gtsam.CustomFactor`` once it is gone (``graph.add(RayFactor(...))``). For such
+    an entry this evaluates its error once at identity poses of its keys, with the callback told
+    to identify itself instead of computing; the result wraps the same data object (so changing
+    its ``weight`` changes the graph's factor). A foreign ``CustomFactor`` gives None.
+    """
+    if isinstance(f, DenseMatchFactor):
+        return f
+    if type(f) is not gtsam.CustomFactor:
+        return None
+    values = gtsam.Values()
+    for k in f.keys():
+        values.insert(k, gtsam.Similarity3())
+    _probe.active, _probe.found = True, None
+    try:
+        f.error(values)
+    except Exception:  # a foreign callback, failing on Similarity3 values: not ours either way
+        pass
+    finally:
+        _probe.active = False
+    model, _probe.found = _probe.found, None
+    return None if model is None else model.factor_type._from_model(model)
 
 
 class DenseMatchFactor(gtsam.CustomFactor):
@@ -230,8 +316,8 @@ class DenseMatchFactor(gtsam.CustomFactor):
 
     def __init__(self, model: DenseResiduals):
         self.model = model
-        dim = COMPRESSED_DIM if model.compress else model.rows * model.n
-        super().__init__(gtsam.noiseModel.Unit.Create(dim), list(model.keys), model)
+        model.factor_type = type(self)
+        super().__init__(gtsam.noiseModel.Unit.Create(model.dim), list(model.keys), model)
 
     @classmethod
     def _from_model(cls, model: DenseResiduals) -> "DenseMatchFactor":
@@ -251,25 +337,31 @@ class DenseMatchFactor(gtsam.CustomFactor):
     @weight.setter
     def weight(self, w: float) -> None:
         self.model.weight = number("weight", w, nonnegative=True)
+        self.model.effective_matches = None
 
     # ---- evaluation ------------------------------------------------------------------------
     def relative_pose(self, values: gtsam.Values) -> np.ndarray:
         """``T_ij = T_wi^-1 T_wj`` (4, 4) from the values (or the fixed anchor)."""
         return self.model.relative_pose(values)
 
-    def residual(self, T_ij: torch.Tensor, jacobian: bool):
-        """Residuals (N, C), Jacobians (N, C, 7) or None, and sqrt-information (N, C) at ``T_ij``."""
-        return self.model.torch_residual(torch.as_tensor(T_ij, dtype=self.model.dtype,
-                                                         device=self.model.device), jacobian)
+    def residual(self, T_ij, jacobian: bool):
+        """Residuals (N, C), Jacobians (N, C, 7) or None, and sqrt-information (N, C) at the (4, 4)
+        ``T_ij``: torch tensors of the factor's dtype and device when ``T_ij`` is a tensor (or the
+        factor computes with torch), numpy float64 arrays otherwise."""
+        use_torch = arrays.is_tensor(T_ij) or self.model.kernel == "torch"
+        return self.model.evaluate(T_ij, jacobian, use_torch)
 
-    def whitened(self, values: gtsam.Values) -> torch.Tensor:
-        """Whitened residuals ``s e`` (N, C) as a torch tensor (0 for excluded components)."""
-        return self.model.whitened(values)
+    def whitened(self, values: gtsam.Values):
+        """Whitened residuals ``s e`` (N, C) as a torch tensor (0 for excluded components); needs
+        torch. :meth:`residuals` gives them as numpy."""
+        torch = arrays.torch("whitened() returns a torch tensor and")
+        w = self.model.whitened(values, self.model.kernel == "torch")
+        return w if arrays.is_tensor(w) else torch.from_numpy(w)
 
     def residuals(self, values: gtsam.Values) -> np.ndarray:
         """Per-match whitened residuals ``sqrt(q) e / sigma`` (N, C) float64, before the robust loss
         and the factor weight; 0 for excluded components (q = 0, or invalid projections)."""
-        return self.model.whitened(values).detach().cpu().double().numpy()
+        return arrays.to_numpy(self.model.whitened(values, self.model.kernel == "torch"))
 
     def chi2(self, values: gtsam.Values) -> tuple[float, int]:
         """``(sum of squared whitened residuals, number of active components)`` at ``values``.
@@ -280,6 +372,14 @@ class DenseMatchFactor(gtsam.CustomFactor):
         """
         r = self.residuals(values)
         return float((r * r).sum()), int((r != 0).sum())
+
+    def active(self, values: Optional[gtsam.Values] = None) -> int:
+        """Matches that contribute at ``values`` (q > 0 and, for pixel factors, a projection in
+        front of the camera and inside the image); without values, at the last evaluation (or the
+        matches with q > 0 before any). A factor with none has error 0 and zero Jacobians."""
+        m = self.model
+        T = m.relative_pose(values) if values is not None else m.last_pose
+        return m.active(T) if T is not None or not m.masks_at_evaluation else int((m.sqrt_info > 0).any(axis=1).sum())
 
     def cost(self, values: gtsam.Values) -> float:
         """The robust cost ``weight * sum rho(s e)``; equals ``self.error(values)``."""
@@ -310,15 +410,27 @@ class DenseMatchFactor(gtsam.CustomFactor):
 
     __str__ = __repr__
 
+    def _active_text(self) -> str:
+        m = self.model
+        if not m.masks_at_evaluation:
+            return f"{self.active()} active"
+        if m.last_pose is None:
+            return f"{int((m.sqrt_info > 0).any(axis=1).sum())} with q > 0, not evaluated yet"
+        n = self.active()
+        if n == 0:
+            return "0 active at the last evaluation: every match projects behind the camera or outside the image"
+        return f"{n} active at the last evaluation"
+
     def _describe(self, key_formatter) -> str:
         m = self.model
-        active = int((m.sqrt_info > 0).any(axis=1).sum())
         sig = ", ".join(f"{n}={s:g}" for n, s in zip(m.names, m.sigmas))
         loss = "l2" if m.loss == "l2" else f"{m.loss}(k={m.k:g})"
         keys = ", ".join(key_formatter(k) for k in m.keys)
         anchor = "" if m.T_wi is None else ", anchored"
-        return (f"{type(self).__name__}(keys=[{keys}]{anchor}, matches={m.n} ({active} active), sigmas=[{sig}], "
-                f"loss={loss}, weight={m.weight:g}, rows={self.dim()} {'compressed' if m.compress else 'dense'})")
+        auto = "" if m.effective_matches is None else f" (auto: {m.effective_matches:g} effective matches)"
+        return (f"{type(self).__name__}(keys=[{keys}]{anchor}, matches={m.n} ({self._active_text()}), "
+                f"sigmas=[{sig}], loss={loss}, weight={m.weight:g}{auto}, rows={self.dim()} "
+                f"{'compressed' if m.compress else 'dense'})")
 
     def print(self, s: str = "", keyFormatter=gtsam.DefaultKeyFormatter) -> None:
         """Print like GTSAM's factors: ``s`` then the class, keys, matches, sigmas and loss."""
@@ -329,7 +441,8 @@ class DenseMatchFactor(gtsam.CustomFactor):
         return type(self)._from_model(self.model.copy())
 
     def rekey(self, new_keys) -> "DenseMatchFactor":
-        """A clone on other keys: a dict ``{old: new}`` (keys not in it are kept) or a key list."""
+        """A clone on other keys: a dict ``{old: new}`` (keys not in it are kept) or a key list,
+        validated as the constructor does (integer keys; key_i and key_j must differ)."""
         old = self.model.keys
         if isinstance(new_keys, dict):
             keys = [new_keys.get(k, k) for k in old]
@@ -337,7 +450,8 @@ class DenseMatchFactor(gtsam.CustomFactor):
             keys = list(new_keys)
             if len(keys) != len(old):
                 raise ValueError(f"rekey: {len(keys)} keys given for a factor on {len(old)}")
-        return type(self)._from_model(self.model.copy([key("key", k) for k in keys]))
+        names = ("key_i", "key_j") if len(old) == 2 else ("key_j",)
+        return type(self)._from_model(self.model.copy(distinct_keys(names, keys)))
 
     def __reduce__(self):
         return (type(self)._from_model, (self.model,))

@@ -9,19 +9,18 @@ Non-Convexity for Robust Spatial Perception", RA-L 2020, as in GTSAM's ``GncOpti
 the factors' weights: our dense factors are re-weighted through :meth:`DenseMatchFactor.clone` and
 their ``weight``, GTSAM's own factors through ``cloneWithNewNoiseModel``.
 
-Two differences matter for dense factors, whose error sums thousands of per-match residuals:
-
-- GTSAM sets each inlier threshold from the factor's ``dim()``, which is 8 for a compressed dense
-  factor whatever its number of residuals. Here a dense factor's threshold uses its number of
-  active residual components ``m`` (``chi2()[1]`` at the initial values): ``0.5 chi2inv(alpha, m)``.
-- GNC's residual of a factor is its error. A true dense edge still holds a few wrong matches (its
-  own robust loss handles them), and their cost alone would exceed any chi-square threshold. So
-  the residual of a dense factor is its robust-scale chi-square,
-  ``u2 = 0.5 m median(x^2) / 0.4549`` over its whitened components x (0.4549 is the median of
-  a chi-square with one degree of freedom): the same as ``0.5 chi2`` for Gaussian residuals, and
-  unaffected by up to half of its matches being wrong. A false loop closure has most of its
-  components far out and is rejected. Both use the factor's sigmas: if they understate the real
-  noise, set the thresholds with :meth:`GncOptimizer.setInlierCostThresholds`.
+A dense factor is judged as the relative Sim(3) pose it measures. GNC's residual of a factor
+is its error, which for a dense factor sums thousands of per-match costs; a true edge still holds
+a few wrong matches (its own robust loss handles them) whose cost alone would exceed any
+chi-square threshold. So the residual of a dense factor is its cost above the best its own
+matches allow, ``u2 = f.error(x) - f.error(x*)``, where ``x*`` is the relative pose that fits the
+factor alone (:func:`best_fit_cost`, solved once from the initial values). Near ``x*`` that is
+``0.5 d^T H d`` for the factor's 7x7 information H and the pose difference d, like a
+``BetweenFactorSimilarity3`` with H as its noise model, so the threshold is the same,
+``0.5 chi2inv(alpha, 7)``. Both use the factor's information, ``weight`` included: that is why a
+dense factor at ``weight=1``, whose information counts every ray as independent, outweighs
+calibrated odometry and keeps false loops, and why the default ``weight="auto"`` works beside
+GTSAM's own factors (docs/factors.md, Weights).
 """
 
 from __future__ import annotations
@@ -33,11 +32,24 @@ from typing import Sequence, Union
 import gtsam
 import numpy as np
 
-from .dense_factor import DenseMatchFactor
+from .dense_factor import DenseMatchFactor, dense_factor
 
 BaseParams = Union[gtsam.LevenbergMarquardtParams, gtsam.GaussNewtonParams]
-#: Median of a chi-square variable with one degree of freedom.
-CHI2_1_MEDIAN = 0.45493642311957283
+#: Degrees of freedom of a dense factor's GNC residual: the relative Sim(3) pose it measures.
+POSE_DOF = 7
+
+
+def best_fit_cost(f: DenseMatchFactor, values: gtsam.Values) -> float:
+    """The cost of ``f`` at the relative pose its own matches fit best: Levenberg-Marquardt on ``f``
+    alone from its poses in ``values``, its first key held where it is (a two-key factor)."""
+    keys = f.keys()
+    v, g = gtsam.Values(), gtsam.NonlinearFactorGraph()
+    for k in keys:
+        v.insert(k, values.atSimilarity3(k))
+    if len(keys) == 2:
+        g.add(gtsam.NonlinearEqualitySimilarity3(keys[0], values.atSimilarity3(keys[0])))
+    g.add(f)
+    return min(f.cost(gtsam.LevenbergMarquardtOptimizer(g, v).optimize()), f.cost(values))
 
 
 def chi2inv(alpha: float, dof: int) -> float:
@@ -85,9 +97,9 @@ class GncOptimizer:
     """GTSAM's GNC loop on a graph that may hold dense factors (see the module docstring).
 
     Args:
-        graph: a ``gtsam.NonlinearFactorGraph`` or a sequence of factors. Dense factors must still
-            be referenced by Python (a graph keeps only their C++ part, which cannot be cloned);
-            other ``CustomFactor``s can only be known inliers.
+        graph: a ``gtsam.NonlinearFactorGraph`` or a sequence of factors. Dense factors are found
+            whether or not Python still references them (:func:`factors.dense_factor`); other
+            ``CustomFactor``s can only be known inliers.
         initial: initial values; every inner solve starts from them, as in GTSAM.
         params: :class:`GncParams`, or a ``gtsam.GncLMParams`` / ``gtsam.GncGaussNewtonParams``.
     """
@@ -106,15 +118,17 @@ class GncOptimizer:
             if not 0 <= int(i) < n:
                 raise ValueError(f"GncParams: factor index {i} is not in the graph of {n} factors")
         self._known = {int(i): 1.0 for i in params.knownInliers} | {int(i): 0.0 for i in params.knownOutliers}
-        self._factors, dofs = [], []
+        self._factors, dofs, self._floor = [], [], {}
         for i, f in enumerate(factors):
+            f = dense_factor(f) or f
             if isinstance(f, DenseMatchFactor):
-                dofs.append(max(f.chi2(self.initial)[1], 1))
+                self._floor[i] = best_fit_cost(f, self.initial)
+                dofs.append(POSE_DOF)
             elif type(f) is gtsam.CustomFactor or not hasattr(f, "cloneWithNewNoiseModel"):
                 if self._known.get(i) != 1.0:
-                    raise ValueError(f"factor {i} ({type(f).__name__}) cannot be re-weighted: GTSAM cannot clone a "
-                                     f"CustomFactor whose Python object is gone; keep a reference to the dense "
-                                     f"factors, or list factor {i} in knownInliers")
+                    raise ValueError(f"factor {i} ({type(f).__name__}) cannot be re-weighted: it is not a dense "
+                                     f"factor of this package and GTSAM cannot clone a CustomFactor; list factor "
+                                     f"{i} in knownInliers")
                 dofs.append(f.dim())
             else:
                 noise = f.noiseModel()
@@ -132,7 +146,7 @@ class GncOptimizer:
         self.barcSq = np.broadcast_to(np.asarray(th, dtype=np.float64), (len(self._factors),)).copy()
 
     def setInlierCostThresholdsAtProbability(self, alpha: float) -> None:
-        """Thresholds ``0.5 chi2inv(alpha, dof)`` (dof: residual components of a dense factor, else dim)."""
+        """Thresholds ``0.5 chi2inv(alpha, dof)`` (dof: 7 for a dense factor, else dim)."""
         self.barcSq = np.array([0.5 * chi2inv(alpha, int(d)) for d in self._dofs])
 
     def getInlierCostThresholds(self) -> np.ndarray:
@@ -170,13 +184,11 @@ class GncOptimizer:
         return gtsam.LevenbergMarquardtOptimizer(graph, self.initial, p).optimize()
 
     def _errors(self, values: gtsam.Values) -> np.ndarray:
-        """GNC's residual ``u2`` of each factor: its error, or a dense factor's robust-scale chi-square."""
+        """GNC's residual ``u2`` of each factor: its error, or a dense factor's error above its best fit."""
         out = []
-        for f in self._factors:
+        for i, f in enumerate(self._factors):
             if isinstance(f, DenseMatchFactor):
-                x2 = f.residuals(values) ** 2
-                x2 = x2[x2 > 0]
-                out.append(0.5 * len(x2) * float(np.median(x2)) / CHI2_1_MEDIAN if len(x2) else 0.0)
+                out.append(max(f.cost(values) - self._floor[i], 0.0))
             else:
                 out.append(f.error(values))
         return np.array(out)

@@ -5,21 +5,38 @@ or a ``gtsam.noiseModel`` (Diagonal, Isotropic, Unit, or Robust around one of th
 are names or ``gtsam.noiseModel.mEstimator`` objects, poses are (4, 4) camera-to-world Sim(3)
 arrays, ``gtsam.Similarity3`` or ``gtsam.Pose3``, and intrinsics are (3, 3) arrays or
 ``gtsam.Cal3_S2``. Array data may be numpy arrays, torch tensors (any device) or nested lists.
+Other GTSAM objects (``Rot3``, ``Cal3DS2``, ...) are refused by name.
 """
 
 from __future__ import annotations
 
 from numbers import Integral, Real
-from typing import Optional
+from typing import Optional, Sequence, Union
 
 import gtsam
 import numpy as np
-import torch
 
+from . import arrays
 from .robust import check_loss, from_mestimator
 from .sim3 import from_gtsam
 
 _MEstimatorBase = gtsam.noiseModel.mEstimator.Base
+#: ``weight="auto"`` gives a dense factor the information of this many independent matches.
+DEFAULT_EFFECTIVE_MATCHES = 5.0
+#: Largest relative deviation of ``(s R)^T (s R)`` from ``s^2 I`` in an accepted Sim(3) matrix.
+SIMILARITY_TOL = 1e-6
+#: Hints for GTSAM objects passed where a pose or intrinsics are expected.
+_POSE_HINTS = {
+    gtsam.Rot3: "a rotation alone has no position: pass gtsam.Pose3(rot, gtsam.Point3(x, y, z))",
+    gtsam.Pose2: "a planar pose: pass the gtsam.Pose3 (or Similarity3) of the camera",
+    gtsam.Rot2: "a planar rotation: pass the gtsam.Pose3 (or Similarity3) of the camera",
+}
+_CALIBRATIONS = tuple(getattr(gtsam, n) for n in ("Cal3DS2", "Cal3Unified", "Cal3Fisheye", "Cal3Bundler",
+                                                    "Cal3f", "Cal3_S2Stereo") if hasattr(gtsam, n))
+
+
+def _gtsam_name(x) -> str:
+    return f"{type(x).__module__.split('.')[0]}.{type(x).__name__}"
 
 
 def key(name: str, k) -> int:
@@ -42,20 +59,26 @@ def number(name: str, x, positive: bool = False, nonnegative: bool = False) -> f
 
 def array(name: str, x, shape: tuple) -> np.ndarray:
     """A float64 copy of real array data of ``shape`` (``-1`` matches any length)."""
-    if isinstance(x, torch.Tensor):
-        if x.is_complex() or x.dtype == torch.bool:
+    if arrays.is_tensor(x):
+        if x.is_complex() or x.dtype == arrays.torch().bool:
             raise TypeError(f"{name} must be a real float tensor, got dtype {x.dtype}")
         x = x.detach().cpu().numpy()
+    if type(x).__module__.startswith("gtsam"):
+        raise TypeError(f"{name} must be an array of shape {_shape_text(shape)}, got a {_gtsam_name(x)}")
     a = np.asarray(x)
     if a.dtype == object or a.dtype.kind not in "fiu":
         raise TypeError(f"{name} must hold real numbers, got dtype {a.dtype}")
-    want = "(" + ", ".join("N" if s == -1 else str(s) for s in shape) + ")"
+    want = _shape_text(shape)
     if a.ndim != len(shape) or any(s != -1 and a.shape[d] != s for d, s in enumerate(shape)):
         hint = ""
         if a.ndim == 2 and len(shape) == 2 and a.shape[0] == shape[1] and a.shape[1] != shape[1]:
             hint = f" (it looks transposed: pass {name}.T)"
         raise ValueError(f"{name} must have shape {want}, got {tuple(a.shape)}{hint}")
     return np.array(a, dtype=np.float64, order="C")
+
+
+def _shape_text(shape: tuple) -> str:
+    return "(" + ", ".join("N" if s == -1 else str(s) for s in shape) + ")"
 
 
 def finite_rows(name: str, a: np.ndarray, used: np.ndarray) -> None:
@@ -125,19 +148,48 @@ def noise_and_loss(first, second, numeric: tuple[str, str], noise, loss, huber, 
 
 
 def pose(name: str, T) -> np.ndarray:
-    """A (4, 4) camera-to-world Sim(3) from an array, ``gtsam.Similarity3`` or ``gtsam.Pose3``."""
+    """A (4, 4) camera-to-world Sim(3) from an array, ``gtsam.Similarity3`` or ``gtsam.Pose3``.
+
+    An array must be ``[[s R, t], [0, 0, 0, 1]]`` with R a rotation and s > 0, to a relative
+    :data:`SIMILARITY_TOL`: a shear, a non-uniform scale or a reflection is refused, not projected.
+    """
     if isinstance(T, gtsam.Similarity3):
         return from_gtsam(T)
     if isinstance(T, gtsam.Pose3):
         return np.asarray(T.matrix(), dtype=np.float64)
+    hint = next((h for cls, h in _POSE_HINTS.items() if isinstance(T, cls)), None)
+    if hint is not None:
+        raise TypeError(f"{name} must be a camera-to-world pose (a (4, 4) Sim(3), gtsam.Similarity3 or "
+                        f"gtsam.Pose3), got a {_gtsam_name(T)}: {hint}")
+    if isinstance(T, np.ndarray) and T.shape == (3,):
+        raise ValueError(f"{name} must be a (4, 4) pose, got a position of shape (3,) (a gtsam.Point3?): pass "
+                         f"gtsam.Pose3(gtsam.Rot3(), point) for a camera at that position")
     T = array(name, T, (4, 4))
-    if not np.isfinite(T).all() or not np.allclose(T[3], [0, 0, 0, 1]) or not np.linalg.det(T[:3, :3]) > 0:
-        raise ValueError(f"{name} must be a finite Sim(3) [[s R, t], [0, 1]] with s > 0")
+    if not np.isfinite(T).all() or not np.allclose(T[3], [0, 0, 0, 1], rtol=0, atol=1e-12):
+        raise ValueError(f"{name} must be a finite Sim(3) [[s R, t], [0, 0, 0, 1]], got last row {T[3]}")
+    sR = T[:3, :3]
+    det = np.linalg.det(sR)
+    if not det > 0:
+        raise ValueError(f"{name} must be a Sim(3) [[s R, t], [0, 1]] with s > 0 and R a rotation; its 3x3 "
+                         f"block has determinant {det:.3g} (a reflection or a singular matrix)")
+    s2 = np.cbrt(det) ** 2
+    dev = float(np.abs(sR.T @ sR / s2 - np.eye(3)).max())
+    if dev > SIMILARITY_TOL:
+        raise ValueError(f"{name} is not a similarity: (sR)^T (sR) differs from s^2 I by {dev:.2g} relative (a "
+                         f"shear or a non-uniform scale); pass [[s R, t], [0, 1]] with R a rotation")
     return T
 
 
 def intrinsics(K) -> np.ndarray:
-    """(3, 3) pinhole intrinsics from an array or ``gtsam.Cal3_S2`` (zero skew)."""
+    """(3, 3) pinhole intrinsics from an array or ``gtsam.Cal3_S2`` (zero skew).
+
+    Calibrations with lens distortion (``Cal3DS2``, ``Cal3Fisheye``, ...) are refused by name: the
+    factors project with a pinhole, so undistort the pixels first.
+    """
+    if isinstance(K, _CALIBRATIONS):
+        raise TypeError(f"K must be pinhole intrinsics (a (3, 3) array or gtsam.Cal3_S2), got a {_gtsam_name(K)}: "
+                        f"the factors project without distortion; undistort the pixels (e.g. with "
+                        f"{type(K).__name__}.calibrate) and pass the pinhole K")
     if isinstance(K, gtsam.Cal3_S2):
         K = K.K()
     K = array("K", K, (3, 3))
@@ -146,6 +198,33 @@ def intrinsics(K) -> np.ndarray:
     if K[0, 1] != 0 or K[1, 0] != 0:
         raise ValueError(f"K must have zero skew, got K[0, 1] = {K[0, 1]}")
     return K
+
+
+def weight(w: Union[float, str], effective_matches: Optional[float], used: np.ndarray
+           ) -> tuple[float, Optional[float]]:
+    """The factor weight and, for ``"auto"``, the number of independent matches it stands for.
+
+    A number (>= 0) is used as given. ``"auto"`` scales the information to that of
+    ``effective_matches`` (default :data:`DEFAULT_EFFECTIVE_MATCHES`) independent matches:
+    ``min(1, effective_matches / n)`` over the ``n`` matches in use (``used``, (N,) bool).
+    """
+    if isinstance(w, str):
+        if w != "auto":
+            raise ValueError(f"weight must be a number >= 0 or 'auto', got {w!r}")
+        m = DEFAULT_EFFECTIVE_MATCHES if effective_matches is None else \
+            number("effective_matches", effective_matches, positive=True)
+        return min(1.0, m / max(int(used.sum()), 1)), m
+    if effective_matches is not None:
+        raise ValueError(f"effective_matches applies to weight='auto' only, got weight={w!r}")
+    return number("weight", w, nonnegative=True), None
+
+
+def distinct_keys(names: Sequence[str], keys: Sequence) -> list[int]:
+    """Validated integer keys, all different (a factor between a pose and itself is refused)."""
+    out = [key(n, k) for n, k in zip(names, keys)]
+    if len(set(out)) != len(out):
+        raise ValueError(f"{' and '.join(names)} must differ, got {gtsam.DefaultKeyFormatter(out[0])} twice")
+    return out
 
 
 def image_size(size) -> Optional[tuple[int, int]]:

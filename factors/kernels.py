@@ -1,7 +1,9 @@
-"""Batched residual kernels of the dense factors, in torch (any float dtype, any device).
+"""Batched residual kernels of the dense factors, for numpy arrays or torch tensors.
 
 These are the single implementation of the maths: the GTSAM factors, the frontend's tracker and
-the keyframe graphs all call them.
+the keyframe graphs all call them. They run on numpy arrays (the numpy backend, no torch needed)
+or on torch tensors of any float dtype and device (the torch backend), through the operations of
+:mod:`factors.arrays`; the outputs have the type, dtype and device of the points.
 
 Conventions: ``T_ij`` is our Sim(3) ``[[s R, t], [0, 1]]`` mapping camera-j points into camera i,
 as a (4, 4) tensor or a batch (B, 4, 4) with points (B, N, 3). Jacobians are with respect to
@@ -13,44 +15,42 @@ and ``T_ij = T_wi^-1 T_wj``, the Jacobian w.r.t. key j is ``J`` and w.r.t. key i
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Any, Optional
 
-import torch
-
+from . import arrays as xp
 from .robust import irls_weight, rho
 
+#: A numpy array or a torch tensor.
+Array = Any
 
-def _as_pose(T: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    return torch.as_tensor(T, dtype=like.dtype, device=like.device)
 
-
-def _transform(T_ij: torch.Tensor, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _transform(T_ij: Array, X: Array) -> tuple[Array, Array]:
     """``P = s R X + t`` and the (.., 1, 3, 3) block ``s R`` broadcastable over (.., N, C, 3)."""
     sR = T_ij[..., :3, :3]
     t = T_ij[..., :3, 3]
     if T_ij.ndim == 2:
         return X @ sR.T + t, sR
-    P = (X @ sR.transpose(-1, -2)) + t[..., None, :]
+    P = (X @ xp.swap(sR)) + t[..., None, :]
     return P, sR[..., None, :, :]
 
 
-def _chain(D: torch.Tensor, sR: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
+def _chain(D: Array, sR: Array, X: Array) -> Array:
     """Jacobian (.., N, C, 7) of residual rows with derivative ``D = de/dP`` (.., N, C, 3).
 
     Uses ``dP/dxi = s R [-[X]x, I, X]``: with ``a = D s R`` a row's blocks are
     ``[X x a, a, a . X]``.
     """
     A = D @ sR
-    Xb = X[..., None, :].expand_as(A)
-    J = torch.empty(A.shape[:-1] + (7,), dtype=A.dtype, device=A.device)
-    J[..., 0:3] = torch.linalg.cross(Xb, A, dim=-1)
+    Xb = xp.broadcast_to(X[..., None, :], A)
+    J = xp.empty(tuple(A.shape[:-1]) + (7,), A)
+    J[..., 0:3] = xp.cross(Xb, A)
     J[..., 3:6] = A
     J[..., 6] = (A * Xb).sum(-1)
     return J
 
 
-def ray_dist_residual(X_i: torch.Tensor, X_j: torch.Tensor, T_ij: torch.Tensor,
-                      jacobian: bool = True) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
+def ray_dist_residual(X_i: Array, X_j: Array, T_ij: Array,
+                      jacobian: bool = True) -> tuple[Array, Optional[Array]]:
     """Uncalibrated ray + distance residual of MASt3R-SLAM (its ``tracker.py`` ``opt_pose_ray_dist_sim3``
     and the backend's ``gauss_newton_rays``; paper Eq. 6 plus the distance term).
 
@@ -65,24 +65,23 @@ def ray_dist_residual(X_i: torch.Tensor, X_j: torch.Tensor, T_ij: torch.Tensor,
     Returns:
         e (.., N, 4) and J (.., N, 4, 7) w.r.t. the right perturbation of T_ij (or None).
     """
-    T_ij = _as_pose(T_ij, X_j)
+    T_ij = xp.as_like(T_ij, X_j)
     P, sR = _transform(T_ij, X_j)
-    d = torch.linalg.norm(P, dim=-1, keepdim=True).clamp_min(1e-12)
+    d = xp.norm(P)
     ray = P / d
-    d_i = torch.linalg.norm(X_i, dim=-1, keepdim=True).clamp_min(1e-12)
-    e = torch.cat([ray - X_i / d_i, d - d_i], dim=-1)
+    d_i = xp.norm(X_i)
+    e = xp.cat([ray - X_i / d_i, d - d_i], -1)
     if not jacobian:
         return e, None
-    eye = torch.eye(3, dtype=P.dtype, device=P.device)
-    D_ray = (eye - ray[..., :, None] * ray[..., None, :]) / d[..., None]
-    D = torch.cat([D_ray, ray[..., None, :]], dim=-2)
+    D_ray = (xp.eye(3, P) - ray[..., :, None] * ray[..., None, :]) / d[..., None]
+    D = xp.cat([D_ray, ray[..., None, :]], -2)
     return e, _chain(D, sR, X_j)
 
 
-def pixel_logdepth_residual(X_j: torch.Tensor, uv_i: torch.Tensor, logz_i: torch.Tensor,
-                            T_ij: torch.Tensor, K: torch.Tensor, size: Optional[tuple[int, int]] = None,
-                            border: float = -10.0, depth_eps: float = 1e-6, jacobian: bool = True
-                            ) -> tuple[torch.Tensor, Optional[torch.Tensor], torch.Tensor]:
+def pixel_logdepth_residual(X_j: Array, uv_i: Array, logz_i: Array, T_ij: Array, K: Array,
+                            size: Optional[tuple[int, int]] = None, border: float = -10.0,
+                            depth_eps: float = 1e-6, jacobian: bool = True
+                            ) -> tuple[Array, Optional[Array], Array]:
     """Calibrated pixel + log-depth residual (MASt3R-SLAM's ``tracker.py``
     ``opt_pose_calib_sim3`` and the backend's ``gauss_newton_calib``).
 
@@ -103,40 +102,41 @@ def pixel_logdepth_residual(X_j: torch.Tensor, uv_i: torch.Tensor, logz_i: torch
         e (.., N, 3), J (.., N, 3, 7) or None, and valid (.., N) bool: predicted depth above
         ``depth_eps`` and projection inside the border.
     """
-    T_ij = _as_pose(T_ij, X_j)
-    K = torch.as_tensor(K, dtype=X_j.dtype, device=X_j.device)
+    ns = xp.namespace(X_j)
+    T_ij = xp.as_like(T_ij, X_j)
+    K = xp.as_like(K, X_j)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     P, sR = _transform(T_ij, X_j)
-    x, y, z = P.unbind(-1)
+    x, y, z = P[..., 0], P[..., 1], P[..., 2]
     valid = z > depth_eps
-    zs = torch.where(valid, z, torch.ones_like(z))
+    zs = ns.where(valid, z, ns.ones_like(z))
     inv_z = 1.0 / zs
     u = fx * x * inv_z + cx
     v = fy * y * inv_z + cy
     if size is not None:
         W, H = size
         valid = valid & (u > border) & (u < W - 1 - border) & (v > border) & (v < H - 1 - border)
-    e = torch.stack([u - uv_i[..., 0], v - uv_i[..., 1], torch.log(zs) - logz_i], dim=-1)
-    valid = valid & torch.isfinite(e).all(-1)
-    e = torch.where(valid[..., None], e, torch.zeros_like(e))
+    e = xp.stack([u - uv_i[..., 0], v - uv_i[..., 1], ns.log(zs) - logz_i], -1)
+    valid = valid & ns.isfinite(e).all(-1)
+    e = ns.where(valid[..., None], e, ns.zeros_like(e))
     if not jacobian:
         return e, None, valid
-    zero = torch.zeros_like(z)
-    D = torch.stack([
-        torch.stack([fx * inv_z, zero, -fx * x * inv_z * inv_z], -1),
-        torch.stack([zero, fy * inv_z, -fy * y * inv_z * inv_z], -1),
-        torch.stack([zero, zero, inv_z], -1),
-    ], dim=-2)
+    zero = ns.zeros_like(z)
+    D = xp.stack([
+        xp.stack([fx * inv_z, zero, -fx * x * inv_z * inv_z], -1),
+        xp.stack([zero, fy * inv_z, -fy * y * inv_z * inv_z], -1),
+        xp.stack([zero, zero, inv_z], -1),
+    ], -2)
     return e, _chain(D, sR, X_j), valid
 
 
-def robust_cost(e: torch.Tensor, sqrt_info: torch.Tensor, k: float, loss: str = "huber") -> torch.Tensor:
+def robust_cost(e: Array, sqrt_info: Array, k: float, loss: str = "huber") -> Array:
     """``sum rho(sqrt_info * e)`` over the last two dims: (.., N, C) -> (..)."""
-    return rho(sqrt_info * e, k, loss).sum(dim=(-1, -2))
+    return rho(sqrt_info * e, k, loss).sum((-1, -2))
 
 
-def normal_equations(e: torch.Tensor, J: torch.Tensor, sqrt_info: torch.Tensor, k: float,
-                     loss: str = "huber") -> tuple[torch.Tensor, torch.Tensor]:
+def normal_equations(e: Array, J: Array, sqrt_info: Array, k: float,
+                     loss: str = "huber") -> tuple[Array, Array]:
     """IRLS-weighted Gram matrix of ``[J | e]`` and the robust cost, accumulated in float64.
 
     Whitens per component with ``sqrt_info`` (0 excludes a component), computes the IRLS weights
@@ -155,10 +155,10 @@ def normal_equations(e: torch.Tensor, J: torch.Tensor, sqrt_info: torch.Tensor, 
     Returns:
         G (.., 8, 8) float64 and the robust cost ``sum rho(s e)`` (..) float64.
     """
-    b = (sqrt_info * e).double()
+    b = xp.float64(sqrt_info * e)
     w = irls_weight(b, k, loss)
-    A = torch.cat([sqrt_info[..., None].double() * J.double(), b[..., None]], dim=-1)
+    A = xp.cat([xp.float64(sqrt_info[..., None]) * xp.float64(J), b[..., None]], -1)
     A = A.reshape(*A.shape[:-3], -1, 8)
     Aw = A * w.reshape(*w.shape[:-2], -1, 1)
-    G = A.transpose(-1, -2) @ Aw
-    return G, rho(b, k, loss).sum(dim=(-1, -2))
+    G = xp.swap(A) @ Aw
+    return G, rho(b, k, loss).sum((-1, -2))

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
-import torch
 
 from . import fast, inputs
 from .dense_factor import DenseMatchFactor, DenseResiduals
@@ -19,9 +18,10 @@ class PixelDepthResiduals(DenseResiduals):
     names = ("u", "v", "logz")
     arrays = ("X_j", "uv_i", "logz_i", "sqrt_info")
     params = ("K", "size", "border", "depth_eps")
+    masks_at_evaluation = True
 
     def __init__(self, keys, T_wi, X_j, uv_i, logz_i, q, K, sigma_pixel, sigma_depth, huber, border, size,
-                 depth_eps, noise, loss, compress, weight, dtype, device, backend):
+                 depth_eps, noise, loss, compress, weight, effective_matches, dtype, device, backend):
         X_j = inputs.array("X_j", X_j, (-1, 3))
         uv_i = inputs.array("uv_i", uv_i, (-1, 2))
         logz_i = inputs.array("logz_i", logz_i, (-1,))
@@ -34,9 +34,10 @@ class PixelDepthResiduals(DenseResiduals):
         used = q > 0
         for name, a in (("X_j", X_j), ("uv_i", uv_i), ("logz_i", logz_i)):
             inputs.finite_rows(name, a, used)
-        sigmas, loss, k = inputs.noise_and_loss(sigma_pixel, sigma_depth, ("sigma_pixel", "sigma_depth"), noise, loss, huber, self.rows,
-                                                self.names)
-        super().__init__(keys, T_wi, sigmas, loss, k, compress, weight, dtype, device, backend)
+        sigmas, loss, k = inputs.noise_and_loss(sigma_pixel, sigma_depth, ("sigma_pixel", "sigma_depth"), noise,
+                                                loss, huber, self.rows, self.names)
+        super().__init__(keys, T_wi, sigmas, loss, k, compress, *inputs.weight(weight, effective_matches, used),
+                         dtype, device, backend)
         self.X_j = np.where(used[:, None], X_j, 1.0)
         self.uv_i = np.where(used[:, None], uv_i, 0.0)
         self.logz_i = np.where(used, logz_i, 0.0)
@@ -47,11 +48,10 @@ class PixelDepthResiduals(DenseResiduals):
         self.depth_eps = inputs.number("depth_eps", depth_eps)
         self._cam: Optional[np.ndarray] = None
 
-    def torch_residual(self, T_ij, jacobian):
-        t = self.tensors()
-        e, J, valid = pixel_logdepth_residual(t["X_j"], t["uv_i"], t["logz_i"], T_ij, self.K, self.size,
+    def kernel_residual(self, data, T_ij, jacobian):
+        e, J, valid = pixel_logdepth_residual(data["X_j"], data["uv_i"], data["logz_i"], T_ij, self.K, self.size,
                                               self.border, self.depth_eps, jacobian)
-        return e, J, t["sqrt_info"] * valid[:, None]
+        return e, J, data["sqrt_info"] * valid[:, None]
 
     def fast_system(self, M, Ad, jacobian):
         if self._cam is None:
@@ -75,6 +75,9 @@ class PixelDepthFactor(DenseMatchFactor):
     ``border`` pixels (``border < u < W-1-border``; the default -10 admits 10 px outside), gets zero
     weight in that evaluation. The set of active matches can therefore change between iterations,
     as in MASt3R-SLAM. The border test needs the image ``size``; without it only the depth test applies.
+    When no match is left (every projection behind the camera or outside the image) the factor
+    carries no information: ``error()`` is 0 and the Jacobians are zero. ``active(values)`` counts
+    the matches in use, and ``repr`` shows that count at the last evaluation.
 
     Args:
         key_i, key_j: integer pose keys; :class:`AnchoredPixelDepthFactor` fixes i.
@@ -82,24 +85,24 @@ class PixelDepthFactor(DenseMatchFactor):
         uv_i: (N, 2) matched pixels (u = column, v = row) of keyframe i.
         logz_i: (N,) log z-depth of keyframe i at those pixels.
         q: (N,) match confidences >= 0, a scalar, or None for 1 (0 excludes a match).
-        K: (3, 3) intrinsics of keyframe i's image, or a ``gtsam.Cal3_S2`` (zero skew).
+        K: (3, 3) intrinsics of keyframe i's image, or a ``gtsam.Cal3_S2`` (zero skew); calibrations
+            with distortion (``gtsam.Cal3DS2``, ...) are refused: undistort the pixels first.
         sigma_pixel: pixel noise, or a ``gtsam.noiseModel`` of dimension 3 (optionally Robust);
         sigma_depth: log-depth noise.
         size: (W, H) of keyframe i's image, for the border test.
-        noise, loss, compress, weight, dtype, device, backend: as :class:`factors.RayFactor`.
+        noise, loss, compress, weight, effective_matches, dtype, device, backend: as
+            :class:`factors.RayFactor`.
     """
 
     def __init__(self, key_i: int, key_j: int, X_j, uv_i, logz_i, q, K, sigma_pixel=1.0,
                  sigma_depth: float = 10.0, huber: float = 1.345, border: float = -10.0, *,
                  size: Optional[tuple[int, int]] = None, depth_eps: float = 1e-6, noise=None, loss=None,
-                 compress: bool = True, weight: float = 1.0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str = "cpu", backend: str = "auto"):
-        keys = [inputs.key("key_i", key_i), inputs.key("key_j", key_j)]
-        if keys[0] == keys[1]:
-            raise ValueError(f"key_i and key_j must differ, got {key_i} twice")
+                 compress: bool = True, weight: Union[float, str] = "auto", effective_matches: Optional[float] = None,
+                 dtype=None, device=None, backend: str = "auto"):
+        keys = inputs.distinct_keys(("key_i", "key_j"), (key_i, key_j))
         super().__init__(PixelDepthResiduals(
             keys, None, X_j, uv_i, logz_i, q, K, sigma_pixel, sigma_depth, huber, border, size, depth_eps, noise,
-            loss, compress, inputs.number("weight", weight, nonnegative=True), dtype, device, backend))
+            loss, compress, weight, effective_matches, dtype, device, backend))
 
 
 class AnchoredPixelDepthFactor(PixelDepthFactor):
@@ -109,9 +112,9 @@ class AnchoredPixelDepthFactor(PixelDepthFactor):
     def __init__(self, key_j: int, T_wi, X_j, uv_i, logz_i, q, K, sigma_pixel=1.0,
                  sigma_depth: float = 10.0, huber: float = 1.345, border: float = -10.0, *,
                  size: Optional[tuple[int, int]] = None, depth_eps: float = 1e-6, noise=None, loss=None,
-                 compress: bool = True, weight: float = 1.0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str = "cpu", backend: str = "auto"):
+                 compress: bool = True, weight: Union[float, str] = "auto", effective_matches: Optional[float] = None,
+                 dtype=None, device=None, backend: str = "auto"):
         DenseMatchFactor.__init__(self, PixelDepthResiduals(
             [inputs.key("key_j", key_j)], inputs.pose("T_wi", T_wi), X_j, uv_i, logz_i, q, K, sigma_pixel,
             sigma_depth, huber, border, size, depth_eps, noise, loss, compress,
-            inputs.number("weight", weight, nonnegative=True), dtype, device, backend))
+            weight, effective_matches, dtype, device, backend))

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
-import torch
 
 from . import fast, inputs
 from .dense_factor import DenseMatchFactor, DenseResiduals
@@ -20,7 +19,7 @@ class RayResiduals(DenseResiduals):
     arrays = ("X_i", "X_j", "sqrt_info")
 
     def __init__(self, keys, T_wi, X_i, X_j, q, sigma_ray, sigma_dist, huber, noise, loss, compress, weight,
-                 dtype, device, backend):
+                 effective_matches, dtype, device, backend):
         X_i = inputs.array("X_i", X_i, (-1, 3))
         X_j = inputs.array("X_j", X_j, (-1, 3))
         if len(X_i) != len(X_j):
@@ -31,9 +30,10 @@ class RayResiduals(DenseResiduals):
         used = q > 0
         inputs.finite_rows("X_i", X_i, used)
         inputs.finite_rows("X_j", X_j, used)
-        sigmas, loss, k = inputs.noise_and_loss(sigma_ray, sigma_dist, ("sigma_ray", "sigma_dist"), noise, loss, huber, self.rows,
-                                                self.names)
-        super().__init__(keys, T_wi, sigmas, loss, k, compress, weight, dtype, device, backend)
+        sigmas, loss, k = inputs.noise_and_loss(sigma_ray, sigma_dist, ("sigma_ray", "sigma_dist"), noise, loss,
+                                                huber, self.rows, self.names)
+        super().__init__(keys, T_wi, sigmas, loss, k, compress, *inputs.weight(weight, effective_matches, used),
+                         dtype, device, backend)
         self.X_i = np.where(used[:, None], X_i, 1.0)
         self.X_j = np.where(used[:, None], X_j, 1.0)
         self.sqrt_info = np.sqrt(q)[:, None] / sigmas
@@ -44,10 +44,9 @@ class RayResiduals(DenseResiduals):
         state["_unit_i"] = None
         return state
 
-    def torch_residual(self, T_ij, jacobian):
-        t = self.tensors()
-        e, J = ray_dist_residual(t["X_i"], t["X_j"], T_ij, jacobian)
-        return e, J, t["sqrt_info"]
+    def kernel_residual(self, data, T_ij, jacobian):
+        e, J = ray_dist_residual(data["X_i"], data["X_j"], T_ij, jacobian)
+        return e, J, data["sqrt_info"]
 
     def fast_system(self, M, Ad, jacobian):
         if self._unit_i is None:
@@ -84,20 +83,23 @@ class RayFactor(DenseMatchFactor):
         loss: ``"huber"`` (default, threshold ``huber``), ``"cauchy"``, ``"tukey"``, ``"geman_mcclure"``,
             ``"l2"``, or a ``gtsam.noiseModel.mEstimator`` (Huber, Cauchy, Tukey, GemanMcClure).
         compress: return the 8-row compressed system (default) instead of 4N rows.
-        weight: factor-level multiplier (>= 0) of cost and information.
-        dtype, device: torch dtype and device of the torch kernels.
-        backend: ``"auto"`` (compiled kernels on CPU when numba is installed, else torch),
-            ``"fast"`` or ``"torch"``.
+        weight: factor-level multiplier (>= 0) of cost and information, or ``"auto"`` (default):
+            the information of ``effective_matches`` independent matches,
+            ``weight = min(1, effective_matches / matches with q > 0)``.
+        effective_matches: for ``weight="auto"``; default ``factors.DEFAULT_EFFECTIVE_MATCHES`` (5).
+        dtype, device: torch dtype and device for the torch kernels; None (default): numpy float64
+            on the CPU.
+        backend: ``"auto"`` (compiled kernels on CPU when numba is installed, else numpy, or torch
+            for a torch dtype or device), ``"fast"``, ``"numpy"`` or ``"torch"``.
     """
 
     def __init__(self, key_i: int, key_j: int, X_i, X_j, q=None, sigma_ray=0.003, sigma_dist: float = 10.0,
-                 huber: float = 1.345, *, noise=None, loss=None, compress: bool = True, weight: float = 1.0,
-                 dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu", backend: str = "auto"):
-        keys = [inputs.key("key_i", key_i), inputs.key("key_j", key_j)]
-        if keys[0] == keys[1]:
-            raise ValueError(f"key_i and key_j must differ, got {key_i} twice")
+                 huber: float = 1.345, *, noise=None, loss=None, compress: bool = True,
+                 weight: Union[float, str] = "auto", effective_matches: Optional[float] = None, dtype=None,
+                 device=None, backend: str = "auto"):
+        keys = inputs.distinct_keys(("key_i", "key_j"), (key_i, key_j))
         super().__init__(RayResiduals(keys, None, X_i, X_j, q, sigma_ray, sigma_dist, huber, noise, loss, compress,
-                                      inputs.number("weight", weight, nonnegative=True), dtype, device, backend))
+                                      weight, effective_matches, dtype, device, backend))
 
 
 class AnchoredRayFactor(RayFactor):
@@ -108,8 +110,9 @@ class AnchoredRayFactor(RayFactor):
     """
 
     def __init__(self, key_j: int, T_wi, X_i, X_j, q=None, sigma_ray=0.003, sigma_dist: float = 10.0,
-                 huber: float = 1.345, *, noise=None, loss=None, compress: bool = True, weight: float = 1.0,
-                 dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu", backend: str = "auto"):
-        DenseMatchFactor.__init__(self, RayResiduals([inputs.key("key_j", key_j)], inputs.pose("T_wi", T_wi), X_i, X_j, q,
-                                      sigma_ray, sigma_dist, huber, noise, loss, compress,
-                                      inputs.number("weight", weight, nonnegative=True), dtype, device, backend))
+                 huber: float = 1.345, *, noise=None, loss=None, compress: bool = True,
+                 weight: Union[float, str] = "auto", effective_matches: Optional[float] = None, dtype=None,
+                 device=None, backend: str = "auto"):
+        DenseMatchFactor.__init__(self, RayResiduals(
+            [inputs.key("key_j", key_j)], inputs.pose("T_wi", T_wi), X_i, X_j, q, sigma_ray, sigma_dist, huber,
+            noise, loss, compress, weight, effective_matches, dtype, device, backend))

@@ -16,9 +16,12 @@ maps a GTSAM ``mEstimator`` object onto one of these names and its threshold.
 
 from __future__ import annotations
 
+from typing import Any
+
 import gtsam
 import numpy as np
-import torch
+
+from . import arrays as xp
 
 LOSSES = ("huber", "cauchy", "tukey", "geman_mcclure", "l2")
 #: Integer codes of the losses for the compiled kernels (:mod:`factors.fast`).
@@ -69,8 +72,8 @@ def from_mestimator(m) -> tuple[str, float]:
         raise ValueError(f"mEstimator {type(m).__name__} is not supported by the dense factors; use "
                          f"Huber, Cauchy, Tukey, GemanMcClure or Null")
     k = _threshold(m, loss)
-    xs = torch.tensor([0.1, 1.0, 3.0, 20.0], dtype=torch.float64) * k
-    ours = rho(xs, k, loss).numpy()
+    xs = np.array([0.1, 1.0, 3.0, 20.0]) * k
+    ours = rho(xs, k, loss)
     theirs = np.array([m.loss(float(x)) for x in xs])
     if not np.allclose(ours, theirs, rtol=1e-6, atol=1e-12):
         raise ValueError(f"{type(m).__name__}(k={k:g}) does not match the '{loss}' loss of the dense "
@@ -78,32 +81,34 @@ def from_mestimator(m) -> tuple[str, float]:
     return loss, k
 
 
-def irls_weight(x: torch.Tensor, k: float, loss: str = "huber") -> torch.Tensor:
-    """IRLS weights ``w(x)`` of whitened residuals, same shape as x."""
+def irls_weight(x: Any, k: float, loss: str = "huber") -> Any:
+    """IRLS weights ``w(x)`` of whitened residuals (numpy array or torch tensor), same shape as x."""
+    ns = xp.namespace(x)
     if loss == "huber":
-        a = x.abs()
-        return torch.where(a <= k, torch.ones_like(a), k / a.clamp_min(1e-30))
+        a = abs(x)
+        return ns.where(a <= k, ns.ones_like(a), k / xp.clamp_min(a, 1e-30))
     if loss == "cauchy":
         return 1.0 / (1.0 + (x / k) ** 2)
     if loss == "tukey":
         u = 1.0 - (x / k) ** 2
-        return torch.where(u > 0, u * u, torch.zeros_like(u))
+        return ns.where(u > 0, u * u, ns.zeros_like(u))
     if loss == "geman_mcclure":
         return k ** 4 / (k * k + x * x) ** 2
     if loss == "l2":
-        return torch.ones_like(x)
+        return ns.ones_like(x)
     raise ValueError(f"unknown robust loss '{loss}'")
 
 
-def rho(x: torch.Tensor, k: float, loss: str = "huber") -> torch.Tensor:
-    """Robust cost ``rho(x)`` of whitened residuals, same shape as x."""
+def rho(x: Any, k: float, loss: str = "huber") -> Any:
+    """Robust cost ``rho(x)`` of whitened residuals (numpy array or torch tensor), same shape as x."""
+    ns = xp.namespace(x)
     if loss == "huber":
-        a = x.abs()
-        return torch.where(a <= k, 0.5 * x * x, k * a - 0.5 * k * k)
+        a = abs(x)
+        return ns.where(a <= k, 0.5 * x * x, k * a - 0.5 * k * k)
     if loss == "cauchy":
-        return 0.5 * k * k * torch.log1p((x / k) ** 2)
+        return 0.5 * k * k * ns.log1p((x / k) ** 2)
     if loss == "tukey":
-        u = (1.0 - (x / k) ** 2).clamp_min(0.0)
+        u = xp.clamp_min(1.0 - (x / k) ** 2, 0.0)
         return k * k / 6.0 * (1.0 - u ** 3)
     if loss == "geman_mcclure":
         return 0.5 * k * k * x * x / (k * k + x * x)

@@ -17,17 +17,16 @@ leading batch shape.
 
 from __future__ import annotations
 
-from typing import Union
+from typing import Any
 
 import gtsam
 import numpy as np
-import torch
 
-Array = Union[np.ndarray, torch.Tensor]
+from . import arrays
 
-
-def _is_torch(x: Array) -> bool:
-    return isinstance(x, torch.Tensor)
+#: A numpy array or a torch tensor.
+Array = Any
+_is_torch = arrays.is_tensor
 
 
 def make(R: np.ndarray, t: np.ndarray, s: float = 1.0) -> np.ndarray:
@@ -42,8 +41,8 @@ def scale(T: Array) -> Array:
     """Scale s of (..., 4, 4) poses, as the cube root of det(s R); shape (...)."""
     A = T[..., :3, :3]
     if _is_torch(T):
-        d = torch.linalg.det(A)
-        return torch.sign(d) * torch.abs(d) ** (1.0 / 3.0)
+        d = arrays.torch().linalg.det(A)
+        return d.sign() * d.abs() ** (1.0 / 3.0)
     return np.cbrt(np.linalg.det(A))
 
 
@@ -66,7 +65,7 @@ def inverse(T: Array) -> Array:
     s2 = scale(T) ** 2
     if _is_torch(T):
         inv_sR = sR.transpose(-1, -2) / s2[..., None, None]
-        out = torch.zeros_like(T)
+        out = arrays.torch().zeros_like(T)
         out[..., :3, :3] = inv_sR
         out[..., :3, 3] = -(inv_sR @ T[..., :3, 3:4])[..., 0]
     else:
@@ -94,7 +93,7 @@ def act(T: Array, X: Array) -> Array:
         (..., 3) transformed points, in X's dtype.
     """
     if _is_torch(X):
-        T = torch.as_tensor(T, dtype=X.dtype, device=X.device)
+        T = arrays.as_like(T, X)
     else:
         T = np.asarray(T).astype(X.dtype, copy=False)
     A, t = T[..., :3, :3], T[..., :3, 3]
@@ -111,11 +110,7 @@ def act(T: Array, X: Array) -> Array:
 
 def psi(X: Array, eps: float = 1e-12) -> Array:
     """Unit rays ``X / |X|`` of (..., 3) points (0 stays 0)."""
-    if _is_torch(X):
-        n = torch.linalg.norm(X, dim=-1, keepdim=True)
-        return X / torch.clamp(n, min=eps)
-    n = np.linalg.norm(X, axis=-1, keepdims=True)
-    return X / np.maximum(n, eps)
+    return X / arrays.norm(X, eps)
 
 
 def to_gtsam(T: np.ndarray) -> gtsam.Similarity3:

@@ -33,7 +33,7 @@ def pose_error(T_est, T_true):
 def test_error_equals_summed_robust_cost(rng, loss, compress):
     T_i, T_j = random_pose(rng), random_pose(rng)
     X_i, X_j, q = make_matches(rng, sim3.relative(T_i, T_j), n=300, noise=0.02, outlier_frac=0.2)
-    f = RayFactor(K1, K2, X_i, X_j, q, loss=loss, compress=compress)
+    f = RayFactor(K1, K2, X_i, X_j, q, loss=loss, compress=compress, weight=1.0)
     v = values_of(T_i, T_j)
     e, _, s = f.residual(torch.tensor(sim3.relative(T_i, T_j)), False)
     expected = float(rho(s * e, 1.345, loss).sum())
@@ -46,7 +46,7 @@ def test_factor_jacobians_match_values_retract(seed):
     rng = np.random.default_rng(seed)
     T_i, T_j = random_pose(rng), random_pose(rng)
     X_i, X_j, q = make_matches(rng, sim3.relative(T_i, T_j), n=40, noise=0.05)
-    f = RayFactor(K1, K2, X_i, X_j, q, loss="l2", compress=False)
+    f = RayFactor(K1, K2, X_i, X_j, q, loss="l2", compress=False, weight=1.0)
     v = values_of(T_i, T_j)
     lin = f.linearize(v)
     A = lin.jacobian()[0]

@@ -153,10 +153,11 @@ def test_noise_models_and_mestimators_match_numbers(problem):
 def test_mestimator_cost_equals_gtsam_loss_per_component(problem, m):
     T_i, T_j, X_i, X_j, q = problem
     v = values_of(T_i, T_j)
-    f = RayFactor(X1, X2, X_i, X_j, q, loss=m)
+    f = RayFactor(X1, X2, X_i, X_j, q, loss=m, weight=1.0)
     expected = sum(m.loss(float(x)) for x in f.residuals(v).ravel())
     assert f.error(v) == pytest.approx(expected, rel=1e-9)
-    assert RayFactor(X1, X2, X_i, X_j, q, loss=m, backend="torch").error(v) == pytest.approx(expected, rel=1e-9)
+    f_torch = RayFactor(X1, X2, X_i, X_j, q, loss=m, weight=1.0, backend="torch")
+    assert f_torch.error(v) == pytest.approx(expected, rel=1e-9)
 
 
 def test_anchors_intrinsics_and_default_q(rng, problem):
@@ -197,7 +198,7 @@ def test_repr_and_print_show_keys_rays_sigmas_and_loss(problem, capsys):
 def test_residuals_chi2_and_dim_semantics(problem):
     T_i, T_j, X_i, X_j, q = problem
     v = values_of(T_i, T_j)
-    f = RayFactor(X1, X2, X_i, X_j, q, loss="l2")
+    f = RayFactor(X1, X2, X_i, X_j, q, loss="l2", weight=1.0)
     r = f.residuals(v)
     assert r.shape == (400, 4) and r.dtype == np.float64
     chi2, dof = f.chi2(v)
@@ -220,7 +221,7 @@ def test_pickle_deepcopy_clone_and_rekey(rng, problem):
         for g in (pickle.loads(pickle.dumps(f)), copy.deepcopy(f), f.clone(), copy.copy(f)):
             assert type(g) is type(f) and g.equals(f, 0.0) and g.keys() == f.keys()
             assert g.error(v) == pytest.approx(e, rel=1e-12)
-    f = RayFactor(X1, X2, X_i, X_j, q)
+    f = RayFactor(X1, X2, X_i, X_j, q, weight=1.0)
     c = f.clone()
     c.weight = 2.0
     assert f.weight == 1.0 and c.error(v) == pytest.approx(2 * f.error(v), rel=1e-12)

@@ -76,7 +76,7 @@ def test_gnc_params_known_inliers_and_thresholds(loop_problem):
     gnc = GncOptimizer(factors, init, GncParams(knownInliers=[0]))
     th = gnc.getInlierCostThresholds()
     assert th[0] == pytest.approx(0.5 * 18.475, rel=1e-2)  # 0.5 chi2inv(0.99, 7) for the prior
-    assert th[1] > 100 * th[0]  # a ray factor's threshold counts its 2400 residual components
+    assert th[1] == pytest.approx(th[0])  # a ray factor is judged as the 7-DOF relative pose it measures
     est = gnc.optimize()
     assert gnc.getWeights()[0] == 1.0
     assert pose_errors(est, poses).max() < 0.01

@@ -4,9 +4,10 @@ One keyframe and its odometry RayFactor per update, the loop closure with the la
 Dense factors carry a great deal of information (thousands of rays with sigma 0.003), so a
 linearisation point that is 0.05 rad off already biases the solution. With iSAM2's defaults
 (relinearizeThreshold 0.1, relinearizeSkip 10) the factors are rarely relinearised and the ring
-stays tens of centimetres off after the loop closure. Relinearise eagerly (threshold 0.01,
-skip 1) and run a few extra update() calls after a loop closure (each is one Gauss-Newton step on
-the affected part of the tree): the result then matches batch Levenberg-Marquardt.
+stays tens of centimetres off after the loop closure. factors.isam2_params() relinearises eagerly
+(threshold 0.001, every update, no wildfire cut-off); with a few extra update() calls after a
+loop closure (each is one Gauss-Newton step on the affected part of the tree) the result then
+matches batch Levenberg-Marquardt: the cost gap is printed relative to the batch optimum.
 
     python examples/loop_closure_isam2.py [--matches 800]
 """
@@ -18,7 +19,7 @@ import argparse
 import gtsam
 import numpy as np
 
-from factors import RayFactor, sim3
+from factors import RayFactor, isam2_params, sim3
 from synthetic import matches, max_error, perturbed, ring
 
 
@@ -58,16 +59,19 @@ def main(argv=None) -> dict:
     batch.add(gtsam.PriorFactorSimilarity3(0, sim3.to_gtsam(poses[0]), gtsam.noiseModel.Isotropic.Sigma(7, 1e-6)))
     for f in odometry + [loop]:
         batch.add(f)
-    e_lm = max_error(gtsam.LevenbergMarquardtOptimizer(batch, perturbed(rng, poses)).optimize(), poses)
-    e_default = max_error(run_isam2(poses, odometry, loop, gtsam.ISAM2Params(), 3, rng), poses)
-    params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(0.01)
-    params.relinearizeSkip = 1
-    e_tuned = max_error(run_isam2(poses, odometry, loop, params, 3, rng), poses)
-    print(f"batch LM:                                   max pose error {e_lm:.2e}")
-    print(f"iSAM2, default parameters:                  max pose error {e_default:.2e}")
-    print(f"iSAM2, threshold 0.01, skip 1, +3 updates:  max pose error {e_tuned:.2e}")
-    return {"lm_error": e_lm, "default_error": e_default, "tuned_error": e_tuned}
+    lm_params = gtsam.LevenbergMarquardtParams()
+    lm_params.setRelativeErrorTol(1e-10)
+    lm = gtsam.LevenbergMarquardtOptimizer(batch, perturbed(rng, poses), lm_params).optimize()
+    default = run_isam2(poses, odometry, loop, gtsam.ISAM2Params(), 3, rng)
+    tuned = run_isam2(poses, odometry, loop, isam2_params(), 3, rng)
+    gap = {name: (batch.error(v) - batch.error(lm)) / batch.error(lm) for name, v in (("default", default),
+                                                                                     ("tuned", tuned))}
+    e_lm, e_default, e_tuned = (max_error(v, poses) for v in (lm, default, tuned))
+    print(f"batch LM:                               max pose error {e_lm:.2e}")
+    print(f"iSAM2, default parameters, +3 updates:  max pose error {e_default:.2e}, cost gap {gap['default']:.1e}")
+    print(f"iSAM2, isam2_params(), +3 updates:      max pose error {e_tuned:.2e}, cost gap {gap['tuned']:.1e}")
+    return {"lm_error": e_lm, "default_error": e_default, "tuned_error": e_tuned, "default_gap": gap["default"],
+            "tuned_gap": gap["tuned"]}
 
 
 if __name__ == "__main__":

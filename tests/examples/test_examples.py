@@ -34,6 +34,14 @@ def test_loop_closure_gnc(example):
 def test_loop_closure_isam2(example):
     out = example("loop_closure_isam2").main(["--matches", "400"])
     assert out["tuned_error"] < 2 * out["lm_error"] < out["default_error"] / 2, out
+    assert abs(out["tuned_gap"]) < 1e-8 < 1e-4 < out["default_gap"], out  # factors.isam2_params() reach LM's cost
+
+
+def test_odometry_imu_loops_at_the_default_weight(example):
+    out = example("odometry_imu_loops").main(["--matches", "1000"])
+    assert list(out["loop_weights"].round()) == [1, 1, 1, 1, 0, 0, 0, 0], out["loop_weights"]
+    assert (out["other_weights"] > 0.5).all(), out["other_weights"]  # odometry and IMU priors kept
+    assert out["gnc_error"] < 1.1 * out["clean_error"] < out["dead_reckoning_error"], out
 
 
 def test_rays_with_odometry(example):

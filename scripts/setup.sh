@@ -23,5 +23,8 @@ python -m pip install -q --upgrade pip
 # The CPU build of torch, explicitly: a bare 'torch' requirement would pull a multi-GB CUDA build.
 # A torch already in the environment (e.g. a CUDA build installed first) is kept.
 python -c "import torch" 2>/dev/null || python -m pip install -q "torch==2.13.0"
+# The dense factors are a distribution of their own (gtsam-dense-factors), which gtsam-mamd needs:
+# installed first, editable, from ./factors.
+python -m pip install -q -e ./factors
 python -m pip install -q -e ".[test${EXTRAS:+,$EXTRAS}]"
 echo "setup: done; activate with '. .venv/bin/activate'"

@@ -9,7 +9,7 @@ for the pose convention (camera-to-world ``p_w = s R p_c + t``) and how it maps 
 """
 
 from .align import ransac_umeyama, umeyama
-from .dense_factor import DenseMatchFactor, dense_factor
+from .dense_factor import DenseMatchFactor, dense_factor_of
 from .gnc import GncOptimizer, GncParams
 from .inputs import DEFAULT_EFFECTIVE_MATCHES
 from .isam2 import isam2_params
@@ -20,7 +20,7 @@ from .sim3 import act, from_gtsam, inverse, psi, relative, to_gtsam
 
 __all__ = [
     "RayFactor", "AnchoredRayFactor", "PixelDepthFactor", "AnchoredPixelDepthFactor", "DenseMatchFactor",
-    "dense_factor", "DEFAULT_EFFECTIVE_MATCHES", "GncOptimizer", "GncParams", "isam2_params",
+    "dense_factor_of", "DEFAULT_EFFECTIVE_MATCHES", "GncOptimizer", "GncParams", "isam2_params",
     "ray_dist_residual", "pixel_logdepth_residual", "normal_equations", "robust_cost",
     "act", "inverse", "relative", "psi", "to_gtsam", "from_gtsam", "umeyama", "ransac_umeyama",
 ]

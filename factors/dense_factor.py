@@ -23,7 +23,7 @@ number of rows GTSAM sees (8 compressed), not the number of residuals: use :meth
 Memory: the data and the callback live in a :class:`DenseResiduals` object that never refers
 back to the factor, so a factor dropped with its graph is freed (a callback bound to the factor
 itself would form a reference cycle through C++ that Python's collector cannot see). A graph
-entry whose Python object is gone is a plain ``gtsam.CustomFactor``; :func:`dense_factor` finds
+entry whose Python object is gone is a plain ``gtsam.CustomFactor``; :func:`dense_factor_of` finds
 its data again by asking the callback, so nothing needs to be registered or kept.
 
 Backends: ``"fast"`` (compiled CPU kernels, numba), ``"numpy"`` (the kernels of
@@ -277,7 +277,7 @@ class DenseResiduals:
         return LOSS_CODES[self.loss]
 
 
-def dense_factor(f) -> Optional["DenseMatchFactor"]:
+def dense_factor_of(f) -> Optional["DenseMatchFactor"]:
     """Our Python factor behind a graph entry, or None when ``f`` is not a dense factor.
 
     ``graph.at(i)`` returns the Python object of a dense factor while something references it,

@@ -32,7 +32,7 @@ from typing import Sequence, Union
 import gtsam
 import numpy as np
 
-from .dense_factor import DenseMatchFactor, dense_factor
+from .dense_factor import DenseMatchFactor, dense_factor_of
 
 BaseParams = Union[gtsam.LevenbergMarquardtParams, gtsam.GaussNewtonParams]
 #: Degrees of freedom of a dense factor's GNC residual: the relative Sim(3) pose it measures.
@@ -98,7 +98,7 @@ class GncOptimizer:
 
     Args:
         graph: a ``gtsam.NonlinearFactorGraph`` or a sequence of factors. Dense factors are found
-            whether or not Python still references them (:func:`factors.dense_factor`); other
+            whether or not Python still references them (:func:`factors.dense_factor_of`); other
             ``CustomFactor``s can only be known inliers.
         initial: initial values; every inner solve starts from them, as in GTSAM.
         params: :class:`GncParams`, or a ``gtsam.GncLMParams`` / ``gtsam.GncGaussNewtonParams``.
@@ -120,7 +120,7 @@ class GncOptimizer:
         self._known = {int(i): 1.0 for i in params.knownInliers} | {int(i): 0.0 for i in params.knownOutliers}
         self._factors, dofs, self._floor = [], [], {}
         for i, f in enumerate(factors):
-            f = dense_factor(f) or f
+            f = dense_factor_of(f) or f
             if isinstance(f, DenseMatchFactor):
                 self._floor[i] = best_fit_cost(f, self.initial)
                 dofs.append(POSE_DOF)

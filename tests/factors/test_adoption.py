@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from factors import (DEFAULT_EFFECTIVE_MATCHES, AnchoredRayFactor, GncOptimizer, PixelDepthFactor, RayFactor,
-                     dense_factor, sim3)
+                     dense_factor_of, sim3)
 from tests.factors.problems import make_matches, points_in_front, random_pose, ring_poses
 from tests.factors.test_optimizers import FALSE_LOOPS, N_KF, ODOMETRY, TRUE_LOOPS, ray_edge
 
@@ -118,11 +118,11 @@ def test_gnc_on_a_graph_that_keeps_no_python_reference():
         graph.add(ray_edge(rng, poses, i, j, wrong=wrong))
     entry = graph.at(3)
     assert type(entry) is gtsam.CustomFactor  # the Python object is gone
-    found = dense_factor(entry)
+    found = dense_factor_of(entry)
     assert isinstance(found, RayFactor) and found.keys() == list(ODOMETRY[2]) and found.n == 600
-    assert dense_factor(graph.at(0)) is None
+    assert dense_factor_of(graph.at(0)) is None
     foreign = gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [0], lambda this, v, H: np.zeros(1))
-    assert dense_factor(foreign) is None
+    assert dense_factor_of(foreign) is None
     init = gtsam.Values()
     for k, T in enumerate(poses):
         init.insert(k, sim3.to_gtsam(sim3.retract(T, rng.normal(size=7) * 0.02) if k else T))
@@ -202,7 +202,7 @@ def test_without_torch_and_numba_the_numpy_kernels_do_everything(tmp_path):
         "GncOptimizer(g, v).optimize()\n"
         "isam = gtsam.ISAM2(isam2_params())\n"
         "isam.update(g, v)\n"
-        "assert not factors.fast.AVAILABLE and factors.dense_factor(g.at(1)).kernel == 'numpy'\n"
+        "assert not factors.fast.AVAILABLE and factors.dense_factor_of(g.at(1)).kernel == 'numpy'\n"
         "with pytest.raises(ImportError, match=r'needs torch, which is not installed: .*dense-factors\\[torch\\]'):\n"
         "    RayFactor(1, 2, X, X, backend='torch')\n"
         "with pytest.raises(ValueError, match=r'needs numba.*gtsam-dense-factors\\[fast\\]'):\n"

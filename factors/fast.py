@@ -1,10 +1,10 @@
 """Compiled CPU kernels of the dense factors: residual, Jacobian and 8x8 Gram in one pass.
 
-Optional: they need ``numba`` (``pip install gtsam-mamd[fast]``). Without it :data:`AVAILABLE` is
-False and the factors use the torch kernels of :mod:`factors.kernels`, which stay the reference
-and the GPU path. They compile on first use (:func:`ready`), under the inter-process cache lock of
+Optional: they need ``numba`` (``pip install 'gtsam-dense-factors[fast]'``). Without it
+:data:`AVAILABLE` is False and the factors use the array kernels of :mod:`factors.kernels` (numpy,
+or torch for tensors and the GPU), which stay the reference. They compile on first use (:func:`ready`), under the inter-process cache lock of
 :mod:`factors.jit`, and load from that cache afterwards; a failure to compile or load them is
-logged once and the factors use the torch kernels. Both give the same Gram matrix (tested to 1e-9 relative); these kernels always
+logged once and the factors use the array kernels. Both give the same Gram matrix (tested to 1e-9 relative); these kernels always
 compute in float64 and sum the rays in a fixed number of chunks, so the result does not depend on
 the thread count.
 

@@ -22,7 +22,7 @@ module makes that race impossible rather than rare:
   it is built again.
 
 If a module cannot be compiled or loaded, :func:`load` logs one warning and returns None, and the
-callers use the torch kernels instead. A kernel that crashes the process cannot be caught, which
+callers use their reference kernels (numpy or torch) instead. A kernel that crashes the process cannot be caught, which
 is why the load step is made safe.
 """
 
@@ -182,8 +182,8 @@ def load(name: str, build: Callable[[], Any], sources: Sequence[str]) -> Any:
                         result = build()
                 else:
                     result = _build_locked(name, build, path)
-            except Exception as exc:  # any failure to compile or load: the torch kernels instead
-                log.warning("%s: compiled kernels unavailable (%s: %s); using the torch kernels", name,
+            except Exception as exc:  # any failure to compile or load: the reference kernels instead
+                log.warning("%s: compiled kernels unavailable (%s: %s); using the reference (numpy/torch) kernels", name,
                             type(exc).__name__, exc)
                 result = None
         _loaded[name] = result

@@ -1,5 +1,5 @@
 """The compiled-kernel loader (:mod:`factors.jit`): its cache key, lock, stamp, progress line and
-fallback to the torch kernels. Each case runs in a fresh process, since a process loads each
+fallback to the reference kernels. Each case runs in a fresh process, since a process loads each
 kernel module once."""
 
 from __future__ import annotations

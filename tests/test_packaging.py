@@ -134,7 +134,7 @@ def test_wheel_installs_and_runs_outside_the_repository(tmp_path):
     _run([cli, "synth", "--data-root", "data", "--agents", "1", "--frames", "12", "--size", "64x48"], work, env, 60)
     agent = _run([cli, "agent", "--seq", "synth_agent1", "--data-root", "data", "--prior", "simulated",
                   "--out", "submap", "--set", "dataset.img_size=64", "--set", "local_opt.pixel_stride=2"],
-                 work, env, 120)
+                 work, env, 900)  # a first run in a new install may build the compiled kernels (minutes when loaded)
     assert "synth_agent1: frame 12/12 (100%)" in agent.stderr and "\r" not in agent.stderr
     assert agent.stdout.startswith("agent synth_agent1: 12 frames") and (work / "submap" / "manifest.json").is_file()
 

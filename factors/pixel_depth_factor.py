@@ -7,7 +7,8 @@ from typing import Optional, Union
 import numpy as np
 
 from . import fast, inputs
-from .dense_factor import DenseMatchFactor, DenseResiduals
+from .dense_factor import DenseMatchFactor
+from .residuals import DenseResiduals
 from .kernels import pixel_logdepth_residual
 
 

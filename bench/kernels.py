@@ -28,9 +28,9 @@ sys.path.insert(0, str(REPO))
 
 from bench.machine import print_machine  # noqa: E402
 
-#: What each measured process runs: import the module's user and load (or compile) the module;
-#: prints the seconds the load took.
-LOAD = ("import time; t = time.perf_counter(); from gtsam_mamd import kernels; from factors import fast, jit; "
+#: What each measured process runs: import the module's user, then load (or compile) the module;
+#: prints the seconds the load took (numba's import included, Python's and torch's not).
+LOAD = ("import time; from gtsam_mamd import kernels; from factors import fast, jit; t = time.perf_counter(); "
         "ok = fast.ready() if {name!r} == 'factors.fast' else jit.import_module({name!r}) is not None; "
         "assert ok; print(time.perf_counter() - t)")
 MODULES = ("factors.fast", "gtsam_mamd.kernels.matching", "gtsam_mamd.kernels.tracking")

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Optional
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -33,10 +34,23 @@ from gtsam_mamd.config import MatchingConfig
 #: maximum of the original refinement starts here, so a match moves only to a score above it.
 SCORE_FLOOR = 2.0 ** -14
 
+#: Scale of the integer descriptors of the refinement (:func:`quantise_descriptors`): a unit
+#: descriptor's components become integers in [-DESC_SCALE, DESC_SCALE], and a score of 1 (equal
+#: unit descriptors) becomes about DESC_SCALE ** 2 = 2 ** 22.
+DESC_SCALE = 2048
+
+#: Channels the compiled refinement takes: its int32 scores are exact while d DESC_SCALE ** 2 < 2 ** 31;
+#: wider descriptors go through the torch path (exact in float64 to 2 ** 53).
+MAX_COMPILED_CHANNELS = 511
+
 #: Pixels per chunk in :func:`refine_matches`. On a CPU one chunk's gathered candidates
 #: (chunk x 49 x d floats, ~5 MB for d = 24) should stay in cache (1024 measured fastest on a Xeon
 #: with 2 MiB L2 per core); on a GPU larger chunks mean fewer kernel launches.
-REFINE_CHUNK = {"cpu": 1024, "cuda": 32768}
+REFINE_CHUNK = {"cpu": 1024, "cuda": 16384}
+
+#: Column strip of the compiled refinement: one strip's table rows within reach of the widest level
+#: (2 radius dilation_max + 1 rows of strip + 2 radius dilation_max pixels, 64 bytes each) stay in L2.
+REFINE_STRIP = 64
 
 
 @dataclass
@@ -214,26 +228,42 @@ def check_distance(X11: torch.Tensor, X21: torch.Tensor, p1: torch.Tensor,
     return (d < dist_thresh).reshape(B, -1)
 
 
+def quantise_descriptors(D: torch.Tensor) -> torch.Tensor:
+    """The refinement's integer descriptors: ``round(DESC_SCALE * clip(D, -1, 1))`` as int16, with
+    NaN as 0 (so it never wins), rounding half to even; (..., d) -> (..., d).
+
+    ``DESC_SCALE`` is a power of two, so the product is exact and the integers do not depend on the
+    dtype (float32 or float64) nor on the device. Unit descriptors (every prior's) are never clipped.
+    """
+    return torch.round(torch.nan_to_num(D, nan=0.0).clamp(-1.0, 1.0) * DESC_SCALE).to(torch.int16)
+
+
 def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radius: int = 3,
                    dilation_max: int = 5) -> torch.Tensor:
     """Coarse-to-fine descriptor search around each match.
 
     For ``d = dilation_max .. 1`` the candidates ``(u0 + a d, v0 + b d)``, ``a, b in
-    [-radius, radius]``, inside image 1 are scored by ``D_21[n] . D_11[v, u]``; the search moves to
-    the first best candidate (u-major order, as the original scan) whose score beats the running
-    maximum, which starts at :data:`SCORE_FLOOR` and carries over levels, and re-centres there for
-    the next level. The search can drift ``radius * (dilation_max + ... + 1)`` pixels in all.
+    [-radius, radius]``, inside image 1 are scored by ``q(D_21[n]) . q(D_11[v, u])``; the search
+    moves to the first best candidate (u-major order, as the original scan) whose score beats the
+    running maximum, which starts at :data:`SCORE_FLOOR` and carries over levels, and re-centres
+    there for the next level. The search can drift ``radius * (dilation_max + ... + 1)`` pixels in all.
 
-    Scores are float32 dot products (float64 for float64 descriptors) rather than the original's
-    fp16 accumulation: fp16 rounds each of the d products and partial sums to 11 bits, which turns
-    near-equal scores into ties decided by scan order; float32 ranks them by their actual values
-    and is also the fast path on CPUs, which have no native fp16 arithmetic. NaN descriptors score
-    0, so, as in the original, they never win.
+    Scores are exact integers: ``q`` is :func:`quantise_descriptors` (components in steps of
+    ``1 / DESC_SCALE``), so a score is the dot product in units of ``DESC_SCALE ** -2`` and the
+    floor is ``SCORE_FLOOR * DESC_SCALE ** 2 = 256``. Integer sums are exact in any order, so the
+    compiled kernel (int32, vectorised) and the torch path (matrix products in float64, exact to
+    2 ** 53, or float32 where every sum stays below 2 ** 24, as for unit descriptors) pick the
+    same pixels on every CPU and GPU. The price is the resolution: rounding moves
+    a unit descriptor's score by at most ``(|q|_1 + |r|_1) / (2 DESC_SCALE)``, about 2.4e-3 for
+    d = 24 (typically 2e-4), so candidates whose float scores are nearer than that can swap ranks, and
+    equal integers are ties, decided by scan order (the first wins). The original's fp16
+    accumulation rounds each score to 11 bits (steps of 1e-3 near 1) and ties the same way. NaN
+    descriptors score 0, so, as in the original, they never win.
 
     Args:
-        D11: (B, H, W, d) descriptors of image 1.
+        D11: (B, H, W, d) descriptors of image 1 (unit vectors; components are clipped to [-1, 1]).
         D21: (B, H, W, d) descriptors of image 2 (N = H*W).
-        p1: (B, N, 2) int64 start pixels (u, v) in image 1.
+        p1: (B, N, 2) int64 start pixels (u, v) in image 1, inside it.
         radius: window half-width in steps; ``radius = 0`` returns ``p1`` unchanged.
         dilation_max: the first (coarsest) step in pixels.
 
@@ -245,19 +275,23 @@ def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radiu
     B, H, W, d = D11.shape
     N = H * W
     device = D11.device
-    dtype = _compute_dtype(D11, D21)
+    if p1.numel() and (int(p1[..., 0].min()) < 0 or int(p1[..., 0].max()) >= W or int(p1[..., 1].min()) < 0
+                       or int(p1[..., 1].max()) >= H):
+        raise ValueError(f"refine_matches: start pixels must lie inside the {W}x{H} image")
     compiled = kernels.compiled("matching", D11, D21, p1)
-    if compiled is not None:
-        return _refine_compiled(compiled, D11.to(dtype), D21.to(dtype), p1, radius, dilation_max)
+    if compiled is not None and d <= MAX_COMPILED_CHANNELS:
+        return _refine_compiled(compiled, D11, D21, p1, radius, dilation_max)
     # Zero padding by the widest reach of one level: a padded candidate scores 0, below the floor,
     # which is the same as skipping candidates outside the image.
     R = radius * dilation_max
     Hp, Wp = H + 2 * R, W + 2 * R
-    table = F.pad(torch.nan_to_num(D11.to(dtype), nan=0.0), (0, 0, R, R, R, R)).reshape(B * Hp * Wp, d)
-    query = torch.nan_to_num(D21.to(dtype), nan=0.0).reshape(B * N, d, 1)
+    table = F.pad(quantise_descriptors(D11), (0, 0, R, R, R, R)).reshape(B * Hp * Wp, d)
+    query = quantise_descriptors(D21).reshape(B * N, d, 1)
+    dtype = _exact_score_dtype(table, query)
+    query = query.to(dtype)
     base = (torch.arange(B, device=device) * (Hp * Wp)).repeat_interleave(N)
     centre = base + (p1[..., 1].reshape(-1) + R) * Wp + p1[..., 0].reshape(-1) + R  # padded linear index
-    best = torch.full((B * N,), SCORE_FLOOR, dtype=dtype, device=device)
+    best = torch.full((B * N,), SCORE_FLOOR * DESC_SCALE ** 2, dtype=dtype, device=device)
     chunk = REFINE_CHUNK.get(device.type, REFINE_CHUNK["cuda"])
     steps = torch.arange(-radius, radius + 1, device=device)
     for dilation in range(dilation_max, 0, -1):
@@ -265,9 +299,9 @@ def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radiu
         offsets = (dv * Wp + du).reshape(-1)  # (K,)
         for s in range(0, B * N, chunk):
             sl = slice(s, s + chunk)
-            cand = table.index_select(0, (centre[sl, None] + offsets).reshape(-1))
+            cand = table.index_select(0, (centre[sl, None] + offsets).reshape(-1)).to(dtype)
             score = torch.bmm(cand.reshape(-1, offsets.numel(), d), query[sl])[..., 0]
-            top, k = score.max(dim=1)
+            top, k = score.max(dim=1)  # the first maximum
             better = top > best[sl]
             best[sl] = torch.where(better, top, best[sl])
             centre[sl] = torch.where(better, centre[sl] + offsets[k], centre[sl])
@@ -275,20 +309,38 @@ def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radiu
     return torch.stack((lin % Wp - R, torch.div(lin, Wp, rounding_mode="floor") - R), dim=-1).reshape(B, N, 2)
 
 
-def _finite(D: torch.Tensor) -> torch.Tensor:
-    """``D`` contiguous with NaN as 0 (and infinities as the dtype's extremes), copied only if needed."""
-    D = D.contiguous()
-    return D if bool(torch.isfinite(D).all()) else torch.nan_to_num(D, nan=0.0)
+def _exact_score_dtype(table: torch.Tensor, query: torch.Tensor) -> torch.dtype:
+    """float32 when every integer score and partial sum of ``table`` (M, d) and ``query`` (N, d, 1)
+    int16 rows is below 2 ** 24 in magnitude, so exact in float32 in any order (unit descriptors:
+    below 2 ** 22.01), else float64 (exact to 2 ** 53)."""
+    def max_norm2(x: torch.Tensor) -> float:
+        return float(x.to(torch.float64).square().sum(1).max()) if x.numel() else 0.0
+
+    # |partial sum| <= sum |q_i r_i| <= |q| |r| (Cauchy-Schwarz)
+    return torch.float32 if max_norm2(table) * max_norm2(query) < 2.0 ** 48 else torch.float64
+
+
+def _float_descriptors(D: torch.Tensor) -> np.ndarray:
+    """``D`` as a C-contiguous float32 or float64 array (what :func:`quantise_kernel` takes)."""
+    D = D.detach()
+    return (D if D.dtype in (torch.float32, torch.float64) else D.float()).contiguous().numpy()
 
 
 def _refine_compiled(compiled: ModuleType, D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radius: int,
                      dilation_max: int) -> torch.Tensor:
-    """:func:`refine_matches` by :func:`gtsam_mamd.kernels.matching.refine_kernel` (CPU tensors of one dtype)."""
+    """:func:`refine_matches` by :func:`gtsam_mamd.kernels.matching.refine_kernel` (CPU tensors):
+    descriptors quantised into int16 rows padded to a multiple of its ``BLOCK`` channels (64-byte rows)."""
+    B, H, W, d = D11.shape
+    R = radius * dilation_max
+    P = compiled.BLOCK * -(-d // compiled.BLOCK)
+    table = torch.empty((B, H + 2 * R, W + 2 * R, P), dtype=torch.int16)
+    query = torch.empty((B, H, W, P), dtype=torch.int16)
     out = torch.empty(p1.shape, dtype=torch.int64)
-    table, query = _finite(D11).numpy(), _finite(D21).numpy()
     with kernels.launch():
-        compiled.refine_kernel(table, query, p1.to(torch.int64).contiguous().numpy(), int(radius), int(dilation_max),
-                               D11.new_tensor(SCORE_FLOOR).numpy()[()], out.numpy())
+        compiled.quantise_kernel(_float_descriptors(D11), R, float(DESC_SCALE), table.numpy())
+        compiled.quantise_kernel(_float_descriptors(D21), 0, float(DESC_SCALE), query.numpy())
+        compiled.refine_kernel(table.numpy(), query.numpy(), p1.to(torch.int64).contiguous().numpy(), int(radius),
+                               int(dilation_max), np.int32(SCORE_FLOOR * DESC_SCALE ** 2), REFINE_STRIP, out.numpy())
     return out
 
 

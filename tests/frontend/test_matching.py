@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from gtsam_mamd.config import MatchingConfig
-from gtsam_mamd.frontend.matching import (SCORE_FLOOR, check_distance, index_to_pixel, match,
+from gtsam_mamd.frontend.matching import (DESC_SCALE, SCORE_FLOOR, check_distance, index_to_pixel, match,
                                           pixel_to_index, project_rays, ray_image, refine_matches)
 
 ROOM_LO = np.array([-2.5, -1.5, -1.0])
@@ -174,15 +174,22 @@ def ref_lm(img: np.ndarray, target: np.ndarray, u: float, v: float,
     return u, v, converged
 
 
+def ref_quantise(D: np.ndarray) -> np.ndarray:
+    """The refinement's integer descriptors (int64): rint(2048 clip(D, -1, 1)), NaN as 0."""
+    return np.rint(np.clip(np.nan_to_num(D, nan=0.0), -1.0, 1.0) * DESC_SCALE).astype(np.int64)
+
+
 def ref_refine(D11: np.ndarray, d21: np.ndarray, u0: int, v0: int, cfg: MatchingConfig) -> tuple[int, int]:
+    """The coarse-to-fine search on exact integer scores (Python ints)."""
     H, W, _ = D11.shape
-    best, u_best, v_best = SCORE_FLOOR, u0, v0
+    Q11, q21 = ref_quantise(D11), ref_quantise(d21)
+    best, u_best, v_best = SCORE_FLOOR * DESC_SCALE ** 2, u0, v0
     for d in range(cfg.dilation_max, 0, -1):
         for a in range(-cfg.radius, cfg.radius + 1):
             for b in range(-cfg.radius, cfg.radius + 1):
                 u, v = u0 + a * d, v0 + b * d
                 if 0 <= u < W and 0 <= v < H:
-                    score = float(d21 @ D11[v, u])
+                    score = int(q21 @ Q11[v, u])
                     if score > best:
                         best, u_best, v_best = score, u, v
         u0, v0 = u_best, v_best

@@ -193,9 +193,11 @@ class DenseResidual(ABC):
         return G.double().cpu().numpy(), float(c)
 
 
-def _f64(*tensors: torch.Tensor) -> tuple[np.ndarray, ...]:
-    """Contiguous float64 numpy copies (one kernel signature whatever the dtype)."""
-    return tuple(t.detach().to(torch.float64).contiguous().numpy() for t in tensors)
+def _kernel_arrays(*tensors: torch.Tensor) -> tuple[np.ndarray, ...]:
+    """C-contiguous numpy arrays of one dtype for the kernels: float64 when any tensor is float64,
+    else float32 (the kernels convert float32 to float64 exactly, so no copy is made to widen)."""
+    dtype = torch.float64 if any(t.dtype == torch.float64 for t in tensors) else torch.float32
+    return tuple(t.detach().to(dtype).contiguous().numpy() for t in tensors)
 
 
 class RayResidual(DenseResidual):
@@ -216,8 +218,11 @@ class RayResidual(DenseResidual):
         return self.X_k, self.X_f, self.s
 
     def _compiled_gram(self, compiled, T, k, code):
-        if self._arrays is None:
-            self._arrays = _f64(self.X_k, self.X_f, self.s)
+        if self._arrays is None:  # once per solve: the keyframe's rays and distances, and the inputs
+            X_k, X_f, s = _kernel_arrays(self.X_k, self.X_f, self.s)
+            rays, dist = np.empty((len(X_k), 3)), np.empty(len(X_k))
+            compiled.rays_and_distances(X_k, rays, dist)
+            self._arrays = rays, dist, X_f, s
         return compiled.ray_dist_gram(*self._arrays, T, k, code)
 
 
@@ -245,7 +250,7 @@ class PixelResidual(DenseResidual):
         K = np.asarray(torch.as_tensor(self.K).detach().cpu(), dtype=np.float64)
         W, H = self.size if self.size is not None else (0, 0)
         if self._arrays is None:
-            self._arrays = _f64(self.X_f, self.uv_k, self.logz_k, self.s)
+            self._arrays = _kernel_arrays(self.X_f, self.uv_k, self.logz_k, self.s)
         return compiled.pixel_logdepth_gram(*self._arrays, T, K, int(W), int(H), self.size is not None,
                                             float(self.border), float(self.depth_eps), k, code)
 

@@ -18,7 +18,12 @@ Both backends track the same frames in one run, alternating frame by frame (``ke
 ``torch`` vs ``auto``), so that the load of a shared machine hits both alike; the table gives
 their ratio per stage. Without numba only the torch path runs.
 
-    python bench/frontend.py [--quick] [--size 512x384] [--frames 10] [--threads N]
+Each stage is also set against its work (LM pixel-iterations, candidate scores, Gauss-Newton
+match-iterations, map pixels: :func:`work`), as ns per unit and the GB/s of the bytes each unit
+must read, and the run is repeated with ``OMP_WAIT_POLICY`` active and passive (:func:`omp_check`).
+The last line is one JSON object of the headline figures.
+
+    python bench/frontend.py [--quick] [--size 512x384] [--frames 10] [--threads N] [--no-omp-check]
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 from contextlib import contextmanager
@@ -152,7 +158,7 @@ class Session:
         self.T_guess = self.kf.T_wc
         self.H, self.W = frames[0].shape
         self.out: dict[str, list[float]] = {k: [] for k in ("wall", "prior", "match_total", "tracking", "fusion",
-                                                            "matching", "refinement")}
+                                                            "matching", "refinement", "iterations")}
 
     def step(self, f: Frame) -> None:
         """Track frame f and time matching's two parts apart on the same pair."""
@@ -166,6 +172,7 @@ class Session:
             if not res.ok:
                 raise RuntimeError(f"frame {f.index} ({self.backend}): tracking lost ({res.reason})")
             self.T_guess = res.T_wf
+            self.out["iterations"].append(float(res.iterations))
             # the same matching call, split into its two parts (the prior is deterministic)
             pred = self.prior.pair(f, self.kf.frame)
             with timer.stage("matching-lm"):
@@ -188,12 +195,46 @@ def run(frames: list[Frame], backends: tuple[str, ...], counter: ByteCounter | N
 
 
 def summary(r: dict[str, list[float]]) -> dict[str, float]:
-    """Best frame per stage, the non-network total and the rest ("other"), in seconds."""
-    best = {k: float(np.min(v)) for k, v in r.items()}
+    """Best frame per stage, the non-network total and the rest ("other"), in seconds; the mean
+    Gauss-Newton iterations per frame, and the tracking time per iteration of the best frame."""
+    best = {k: float(np.min(v)) for k, v in r.items() if k != "iterations"}
+    best["iterations"] = float(np.mean(r["iterations"]))
+    best["tracking_per_iteration"] = float(np.min(np.array(r["tracking"]) / np.maximum(r["iterations"], 1)))
     wall = np.array(r["wall"]) - np.array(r["prior"])
     best["total"] = float(np.min(wall))
     best["other"] = float(np.min(wall - np.array(r["match_total"]) - np.array(r["tracking"]) - np.array(r["fusion"])))
     return best
+
+
+def work(W: int, H: int, iterations: float) -> dict[str, tuple[float, str, float]]:
+    """Per stage and frame: (units of work, unit, bytes each unit reads at least), the limit a
+    stage's time is measured against (see docs/benchmarks.md's design notes).
+
+    matching: pixel-iterations of the LM, each a bilinear sample of 4 x 9 float32 (144 B);
+    refinement: candidate scores, each one 64-byte int16 row (32 multiply-adds); tracking:
+    match-iterations, each 4 components of 36 multiply-adds into the Gram (12 B of float32 point
+    and 16 B of weights); fusion: pixels of the canonical map, read and written (32 B).
+    """
+    cfg = load_config().matching
+    N = W * H
+    return {"matching": (N * (cfg.max_iter + 1), "pixel-iteration", 144.0),
+            "refinement": (N * cfg.dilation_max * (2 * cfg.radius + 1) ** 2, "candidate", 64.0),
+            "tracking": (N * max(iterations, 1.0), "match-iteration", 28.0),
+            "fusion": (float(N), "pixel", 32.0)}
+
+
+def omp_check(args: argparse.Namespace) -> dict[str, float]:
+    """Compiled total ms per frame with libgomp's threads spinning (``OMP_WAIT_POLICY=active``)
+    and sleeping (``passive``) between torch ops, each in a fresh process: whether torch's idle
+    OpenMP threads take cores from numba's workers."""
+    out = {}
+    for policy in ("active", "passive"):
+        cmd = [sys.executable, __file__, "--size", f"{args.size}", "--frames", str(args.frames), "--no-omp-check"]
+        cmd += ["--quick"] if args.quick else []
+        env = dict(os.environ, OMP_WAIT_POLICY=policy.upper())
+        line = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
+        out[policy] = json.loads(line)["total_ms"]
+    return out
 
 
 def main() -> None:
@@ -202,6 +243,8 @@ def main() -> None:
     ap.add_argument("--size", default="512x384", help="WxH (default 512x384)")
     ap.add_argument("--frames", type=int, default=10, help="tracked frames (default 10)")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: as started)")
+    ap.add_argument("--no-omp-check", action="store_true",
+                    help="skip the OMP_WAIT_POLICY=active/passive reruns (two more processes)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -221,33 +264,49 @@ def main() -> None:
     t = r["torch"]
     c = r.get("auto", t)
     W, H = size
+    units = work(W, H, c["iterations"])
     print(f"\nfrontend, {W}x{H}, {n} frames tracked against keyframe 0, simulated prior (excluded), "
-          f"torch threads {torch.get_num_threads()}")
+          f"torch threads {torch.get_num_threads()}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}")
     print(f"copy bandwidth (read + write): {bw:.1f} GB/s; load average {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} cores; best frame per stage (shared machine), backends alternating frame by frame")
     if "auto" not in r:
         print("numba is not installed (pip install gtsam-mamd[fast]): the compiled columns repeat the torch path")
     print(f"{'stage':14s}{'torch ms':>10s}{'compiled':>10s}{'speed-up':>10s}{'torch MB':>10s}{'torch GB/s':>12s}"
-          f"{'of copy':>9s}")
+          f"{'of copy':>9s}   compiled against its work")
     for k in STAGES + ("other", "total"):
         line = f"{k:14s}{t[k] * 1e3:10.1f}{c[k] * 1e3:10.1f}{t[k] / c[k]:9.1f}x"
         if k in traffic:
             gbs = traffic[k] / (t[k] or float("nan")) / 1e9
             line += f"{traffic[k] / 1e6:10.1f}{gbs:12.2f}{gbs / bw:9.1%}"
+            count, unit, nbytes = units[k]
+            line += (f"   {count / 1e6:.2f} M {unit}s, {c[k] / count * 1e9:.2f} ns each per frame "
+                     f"({count * nbytes / c[k] / 1e9:.1f} GB/s of their {nbytes:.0f} B)")
         print(line)
+    print(f"tracking: {c['iterations']:.1f} Gauss-Newton iterations per frame, compiled "
+          f"{c['tracking_per_iteration'] * 1e3:.2f} ms per iteration (torch {t['tracking_per_iteration'] * 1e3:.2f})")
     print(f"frames/s without the network: torch {1 / t['total']:.2f}, compiled {1 / c['total']:.2f} (goal 10)")
     print(f"(tracker's own matching stage, compiled {c['match_total'] * 1e3:.1f} ms/frame vs matching + refinement "
           f"timed apart {(c['matching'] + c['refinement']) * 1e3:.1f} ms/frame)")
+    omp = {} if args.no_omp_check or "auto" not in r else omp_check(args)
+    if omp:
+        print(f"OMP_WAIT_POLICY: compiled total {omp['active']:.1f} ms/frame with libgomp spinning (active), "
+              f"{omp['passive']:.1f} ms sleeping (passive), each in a fresh process")
     bottleneck = max(STAGES, key=lambda k: c[k])
     print(json.dumps({"bench": "frontend", "size": f"{W}x{H}", "frames": n, "threads": torch.get_num_threads(),
                       "cpu": info["cpu"], "compiled": "auto" in r,
                       **{f"{k}_ms": round(c[k] * 1e3, 2) for k in STAGES + ("other", "total")},
                       **{f"torch_{k}_ms": round(t[k] * 1e3, 2) for k in STAGES + ("total",)},
                       **{f"speedup_{k}": round(t[k] / c[k], 2) for k in STAGES + ("total",)},
+                      **{f"{k}_ns_per_{units[k][1].replace('-', '_')}": round(c[k] / units[k][0] * 1e9, 3)
+                         for k in STAGES},
+                      "tracking_iterations": round(c["iterations"], 2),
+                      "tracking_ms_per_iteration": round(c["tracking_per_iteration"] * 1e3, 3),
                       "fps_without_network": round(1 / c["total"], 2),
                       "torch_fps_without_network": round(1 / t["total"], 2), "bottleneck": bottleneck,
                       "torch_gb_per_s": {k: round(traffic[k] / t[k] / 1e9, 2) for k in STAGES},
-                      "copy_gb_per_s": round(bw, 2), "load_average": round(os.getloadavg()[0], 2)}))
+                      "copy_gb_per_s": round(bw, 2), "omp_wait_policy_total_ms": omp,
+                      "load_average": round(os.getloadavg()[0], 2)}))
+
 
 if __name__ == "__main__":
     main()

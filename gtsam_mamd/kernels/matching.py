@@ -208,16 +208,17 @@ def refine_kernel(table, query, p1, radius, dilation_max, floor, strip, out):
                 for dilation in range(dilation_max, 0, -1):
                     top = np.int32(-2147483648)
                     bu, bv = u0, v0
+                    step = dilation * Wp * P  # one candidate down
                     for a in range(-radius, radius + 1):  # u-major scan, as the torch path's offsets
                         uu = u0 + a * dilation
+                        row = ((b * Hp + v0 - radius * dilation + R) * Wp + uu + R) * P
                         for k in range(-radius, radius + 1):
-                            vv = v0 + k * dilation
-                            row = ((b * Hp + vv + R) * Wp + uu + R) * P
                             score = _dot_block(T, row, Q, q)
                             for i in range(BLOCK, P, BLOCK):
                                 score = np.int32(score + _dot_block(T, row + i, Q, q + i))
                             if score > top:
-                                top, bu, bv = score, uu, vv
+                                top, bu, bv = score, uu, v0 + k * dilation
+                            row += step
                     if top > best:
                         best, u0, v0 = top, bu, bv
                 out[b, n, 0] = u0

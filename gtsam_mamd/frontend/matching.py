@@ -46,7 +46,7 @@ MAX_COMPILED_CHANNELS = 511
 #: Pixels per chunk in :func:`refine_matches`. On a CPU one chunk's gathered candidates
 #: (chunk x 49 x d floats, ~5 MB for d = 24) should stay in cache (1024 measured fastest on a Xeon
 #: with 2 MiB L2 per core); on a GPU larger chunks mean fewer kernel launches.
-REFINE_CHUNK = {"cpu": 1024, "cuda": 16384}
+REFINE_CHUNK = {"cpu": 1024, "cuda": 32768}
 
 #: Column strip of the compiled refinement: one strip's table rows within reach of the widest level
 #: (2 radius dilation_max + 1 rows of strip + 2 radius dilation_max pixels, 64 bytes each) stay in L2.

@@ -1,13 +1,13 @@
 """numba kernels of projective matching: the per-pixel LM and the descriptor window search.
 
 They compute what :func:`gtsam_mamd.frontend.matching.project_rays` and
-:func:`~gtsam_mamd.frontend.matching.refine_matches` compute, pixel by pixel, in the inputs'
-dtype (float32 or float64) and with the torch path's order of operations (the bilinear sample
-repeats ``grid_sample``'s normalise / unnormalise round trip), so that both give the same
-pixels. Loops run in parallel over pixels; each pixel's result depends on nothing else, so the
-output does not depend on the thread count. No fast-math: sums run in source order without fused
-multiply-adds, so the output does not depend on the CPU's vector width either.
-"""
+:func:`~gtsam_mamd.frontend.matching.refine_matches` compute, pixel by pixel, so that both give
+the same pixels. The LM runs in the inputs' dtype (float32 or float64) with the torch path's order
+of operations (the bilinear sample repeats ``grid_sample``'s normalise / unnormalise round trip),
+without fast-math: sums run in source order without fused multiply-adds, so its output does not
+depend on the CPU's vector width. The refinement scores quantised int16 descriptors in int32,
+exact in any order, so it is vectorised freely. Loops run in parallel over pixels; each pixel's
+result depends on nothing else, so the output does not depend on the thread count."""
 
 from __future__ import annotations
 

@@ -288,7 +288,7 @@ def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radiu
     table = F.pad(quantise_descriptors(D11), (0, 0, R, R, R, R)).reshape(B * Hp * Wp, d)
     query = quantise_descriptors(D21).reshape(B * N, d, 1)
     dtype = _exact_score_dtype(table, query)
-    query = query.to(dtype)
+    table, query = table.to(dtype), query.to(dtype)
     base = (torch.arange(B, device=device) * (Hp * Wp)).repeat_interleave(N)
     centre = base + (p1[..., 1].reshape(-1) + R) * Wp + p1[..., 0].reshape(-1) + R  # padded linear index
     best = torch.full((B * N,), SCORE_FLOOR * DESC_SCALE ** 2, dtype=dtype, device=device)
@@ -299,7 +299,7 @@ def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radiu
         offsets = (dv * Wp + du).reshape(-1)  # (K,)
         for s in range(0, B * N, chunk):
             sl = slice(s, s + chunk)
-            cand = table.index_select(0, (centre[sl, None] + offsets).reshape(-1)).to(dtype)
+            cand = table.index_select(0, (centre[sl, None] + offsets).reshape(-1))
             score = torch.bmm(cand.reshape(-1, offsets.numel(), d), query[sl])[..., 0]
             top, k = score.max(dim=1)  # the first maximum
             better = top > best[sl]

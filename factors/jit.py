@@ -202,9 +202,3 @@ def import_module(name: str) -> Optional[Any]:
 def is_warm(name: str, sources: Sequence[str]) -> bool:
     """Whether kernel module ``name`` has a finished build in the cache (its stamp is there)."""
     return NUMBA_AVAILABLE and (module_dir(name, sources) / STAMP).exists()
-
-
-def loaded() -> dict[str, bool]:
-    """The kernel modules this process has loaded so far: {name: usable}."""
-    with _lock:
-        return {name: result is not None for name, result in _loaded.items()}

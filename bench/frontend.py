@@ -19,8 +19,9 @@ Both backends track the same frames in one run, alternating frame by frame (``ke
 their ratio per stage. Without numba only the torch path runs.
 
 Each stage is also set against its work (LM pixel-iterations, candidate scores, Gauss-Newton
-match-iterations, map pixels: :func:`work`), as ns per unit and the GB/s of the bytes each unit
-must read, and the run is repeated with ``OMP_WAIT_POLICY`` active and passive (:func:`omp_check`).
+match-iterations, map pixels: :func:`work`), as ns per unit, the GB/s of the bytes each unit
+must read and the operations per second it does, and the run is repeated with
+``OMP_WAIT_POLICY`` active and passive (:func:`omp_check`).
 The last line is one JSON object of the headline figures.
 
     python bench/frontend.py [--quick] [--size 512x384] [--frames 10] [--threads N] [--no-omp-check]
@@ -206,21 +207,25 @@ def summary(r: dict[str, list[float]]) -> dict[str, float]:
     return best
 
 
-def work(W: int, H: int, iterations: float) -> dict[str, tuple[float, str, float]]:
-    """Per stage and frame: (units of work, unit, bytes each unit reads at least), the limit a
-    stage's time is measured against (see docs/benchmarks.md's design notes).
+def work(W: int, H: int, iterations: float) -> dict[str, tuple[float, str, float, float]]:
+    """Per stage and frame: (units of work, unit, bytes each unit reads at least, arithmetic
+    operations each unit does), the limits a stage's time is measured against (see
+    docs/benchmarks.md's design notes). Operations are counted from the kernels' source, a
+    multiply-add as two.
 
-    matching: pixel-iterations of the LM, each a bilinear sample of 4 x 9 float32 (144 B);
-    refinement: candidate scores, each one 64-byte int16 row (32 multiply-adds); tracking:
-    match-iterations, each 4 components of 36 multiply-adds into the Gram (12 B of float32 point
-    and 16 B of weights); fusion: pixels of the canonical map, read and written (32 B).
+    matching: pixel-iterations of the LM, each a bilinear sample of 4 x 9 float32 (144 B; about
+    135 flops with the normalisation and the 2x2 step); refinement: candidate scores, each one
+    64-byte int16 row (32 integer multiply-adds); tracking: match-iterations (12 B of float32 point
+    and 16 B of weights; about 370 float64 flops: the residual, four components' 3x3 moments and
+    one match's blocks of the Gram); fusion: pixels of the canonical map, read and written (32 B;
+    about 20 flops of the confidence-weighted mean).
     """
     cfg = load_config().matching
     N = W * H
-    return {"matching": (N * (cfg.max_iter + 1), "pixel-iteration", 144.0),
-            "refinement": (N * cfg.dilation_max * (2 * cfg.radius + 1) ** 2, "candidate", 64.0),
-            "tracking": (N * max(iterations, 1.0), "match-iteration", 28.0),
-            "fusion": (float(N), "pixel", 32.0)}
+    return {"matching": (N * (cfg.max_iter + 1), "pixel-iteration", 144.0, 135.0),
+            "refinement": (N * cfg.dilation_max * (2 * cfg.radius + 1) ** 2, "candidate", 64.0, 64.0),
+            "tracking": (N * max(iterations, 1.0), "match-iteration", 28.0, 370.0),
+            "fusion": (float(N), "pixel", 32.0, 20.0)}
 
 
 def omp_check(args: argparse.Namespace) -> dict[str, float]:
@@ -278,9 +283,10 @@ def main() -> None:
         if k in traffic:
             gbs = traffic[k] / (t[k] or float("nan")) / 1e9
             line += f"{traffic[k] / 1e6:10.1f}{gbs:12.2f}{gbs / bw:9.1%}"
-            count, unit, nbytes = units[k]
+            count, unit, nbytes, ops = units[k]
             line += (f"   {count / 1e6:.2f} M {unit}s, {c[k] / count * 1e9:.2f} ns each per frame "
-                     f"({count * nbytes / c[k] / 1e9:.1f} GB/s of their {nbytes:.0f} B)")
+                     f"({count * nbytes / c[k] / 1e9:.1f} GB/s of their {nbytes:.0f} B, "
+                     f"{count * ops / c[k] / 1e9:.1f} G op/s of their {ops:.0f})")
         print(line)
     print(f"tracking: {c['iterations']:.1f} Gauss-Newton iterations per frame, compiled "
           f"{c['tracking_per_iteration'] * 1e3:.2f} ms per iteration (torch {t['tracking_per_iteration'] * 1e3:.2f})")

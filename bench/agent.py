@@ -12,15 +12,18 @@ time (stage ``viz``) and the recording's size. Goal: at most 10 % slower.
 
     python bench/agent.py [--quick] [--priors simulated rgbd] [--viz]
 ``--long`` measures long runs instead: one synthetic agent over 3000 frames at 96x72 (``--quick``:
-480; ``--frames``) with the ``simulated`` prior and ``local_opt.pixel_stride=2``, its 120-frame path played forwards and backwards again and again
-(the synthetic paths are fixed, so a long run is a long stay in one room: new keyframes on every
-pass, and loops to old ones that retrieval proposes), once with the windowed solve (``local_opt.window`` W and
-``full_every`` M, the defaults unless ``--window``/``--full-every``) and once solving the whole graph
-at every keyframe (W = 0), each in its own process. It prints, side by side, the solve time per
-keyframe against the keyframe count (median per bin of keyframes), the resident memory against the
-frame count and the peak, the keyframes whose payloads were offloaded, and both ATEs. The whole-graph
-run grows with the square of the keyframes; ``--full-frames`` shortens it, and the ATEs are then
-compared online, at that frame, as the poses stood.
+480; ``--frames``, e.g. 10000) with the ``simulated`` prior and ``local_opt.pixel_stride=2``, its
+120-frame path played forwards and backwards again and again (a long stay in one room: every pass
+revisits the same places). Each in its own process, side by side: today's rule (``reference``:
+MASt3R-SLAM's keyframe rule, a new keyframe on every pass; loop neighbours free in the window with
+all their edges; every loop edge kept) and the bounded one (``bounded``: reuse of nearby keyframes,
+loop neighbours fixed, ``local_opt.max_loop_edges``), both with the windowed solve (``local_opt.window``
+W and ``full_every`` M, the defaults unless ``--window``/``--full-every``), and the bounded rule
+solving the whole graph at every keyframe (W = 0). It prints the keyframes, the solve time per
+keyframe against the keyframe count and its flatness, ms per frame in the first and last third,
+the resident memory against the frame count and its growth after frame 500, and the ATEs at the end
+and online against the whole-graph run's. ``--full-frames`` shortens the whole-graph run; the
+online ATEs are then compared at that frame, as the poses stood.
 
     python bench/agent.py --long [--quick] [--frames N] [--window 12] [--full-every 25]
 
@@ -139,9 +142,18 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * resource.getpagesize() / MB
 
 
-def long_child(data_root: str, size: int, window: int, full_every: int, frames: int, ate_at: int) -> dict:
-    """One long agent run in this process: per-keyframe solve seconds, RSS against frames, ATE at the
-    end and, online (the poses as they stand then, before any final solve), after ``ate_at`` frames."""
+#: ``--long``'s two keyframe and window settings: today's (MASt3R-SLAM's keyframe rule, loop neighbours free
+#: with all their edges, every loop edge kept) and the bounded one (reuse, loop neighbours fixed, the
+#: config's ``local_opt.max_loop_edges``).
+LONG_SETTINGS = {"reference": ("tracking.keyframe_rule=new", "local_opt.window_loops=free", "local_opt.max_loop_edges=0"),
+                 "bounded": ("tracking.keyframe_rule=reuse", "local_opt.window_loops=fixed")}
+
+
+def long_child(data_root: str, size: int, window: int, full_every: int, frames: int, ate_at: int,
+               setting: str) -> dict:
+    """One long agent run in this process with one of :data:`LONG_SETTINGS`: per-keyframe solve seconds,
+    RSS and wall time against frames, ATE at the end and, online (the poses as they stand then,
+    before any final solve), after ``ate_at`` frames."""
     import time
 
     import torch
@@ -156,7 +168,7 @@ def long_child(data_root: str, size: int, window: int, full_every: int, frames: 
 
     torch.set_num_threads(1)
     cfg = load_config(overrides=(f"dataset.img_size={size}", "local_opt.pixel_stride=2", f"local_opt.window={window}",
-                                 f"local_opt.full_every={full_every}"))
+                                 f"local_opt.full_every={full_every}", *LONG_SETTINGS[setting]))
     seq = open_sequence(resolve_sequence("synth_agent1", data_root=data_root), cfg.dataset)
     timer = StageTimer()
     slam = AgentSLAM(make_prior("simulated", device="cpu"), cfg, 0, timer)
@@ -178,15 +190,17 @@ def long_child(data_root: str, size: int, window: int, full_every: int, frames: 
         kfs, before = len(slam.keyframes), timer.seconds["graph"]
         slam.process(frame)
         if len(slam.keyframes) > kfs and kfs:
-            solve_s.append([len(slam.keyframes), timer.seconds["graph"] - before])
+            solve_s.append([len(slam.keyframes), timer.seconds["graph"] - before, n])
         if n % max(1, frames // 30) == 0:
-            rss.append([n, round(_rss_mb(), 1)])
+            rss.append([n, round(_rss_mb(), 1), round(time.perf_counter() - t0, 2)])
         if n == ate_at:
             online = ate_now()
     slam.finish()
     wall = time.perf_counter() - t0
-    return {"window": window, "full_every": full_every, "frames": len(slam.frames), "keyframes": len(slam.keyframes),
-            "loop_edges": slam.stats.loop_edges, "lost": slam.stats.lost, "full_solves": slam.stats.full_solves,
+    return {"setting": setting, "window": window, "full_every": full_every, "frames": len(slam.frames),
+            "keyframes": len(slam.keyframes), "loop_edges": slam.stats.loop_edges,
+            "loop_edges_kept": sum(e.kind != "sequential" for e in slam.edges), "reuses": slam.stats.reuses,
+            "lost": slam.stats.lost, "full_solves": slam.stats.full_solves,
             "solves": slam.stats.solves, "graph_s": timer.seconds["graph"], "wall_s": wall,
             "offloaded": slam.payloads.offloads, "reloaded": slam.payloads.loads,
             "edges_offloaded": slam.payloads.edge_offloads,
@@ -198,9 +212,33 @@ def _bins(solve_s: list, edges: list[int]) -> list[float]:
     """Median solve seconds per keyframe-count bin [edges[k], edges[k + 1])."""
     out = []
     for lo, hi in zip(edges, edges[1:]):
-        v = [t for k, t in solve_s if lo <= k < hi]
+        v = [t for k, t, _ in solve_s if lo <= k < hi]
         out.append(float(np.median(v)) if v else float("nan"))
     return out
+
+
+def _flatness(solve_s: list, kf_from: int) -> Optional[float]:
+    """Largest deviation from their median of the per-keyframe solve seconds' medians over five equal
+    keyframe bins from keyframe ``kf_from`` to the end (None: fewer than two bins reached)."""
+    v = [(k, t) for k, t, _ in solve_s if k >= kf_from]
+    if len(v) < 2:
+        return None
+    last = max(k for k, _ in v)
+    cuts = np.linspace(kf_from, last + 1, 6)
+    meds = [float(np.median([t for k, t in v if lo <= k < hi])) for lo, hi in zip(cuts, cuts[1:])
+            if any(lo <= k < hi for k, _ in v)]
+    if len(meds) < 2:
+        return None
+    mid = float(np.median(meds))
+    return round(max(abs(m / mid - 1.0) for m in meds), 3)
+
+
+def _ms_per_frame(run: dict, lo: int, hi: int) -> float:
+    """Wall milliseconds per frame between the samples nearest frames lo and hi."""
+    rss = run["rss_mb"]
+    a = min(rss, key=lambda r: abs(r[0] - lo))
+    b = min(rss, key=lambda r: abs(r[0] - hi))
+    return 1e3 * (b[2] - a[2]) / max(b[0] - a[0], 1)
 
 
 def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[list[int]],
@@ -209,64 +247,82 @@ def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[li
     from gtsam_mamd.data.synth import generate_scene
 
     opt = load_config().local_opt
-    grid = [(w, m) for w in (windows or [opt.window]) for m in (full_every or [opt.full_every])]
+    grid = [(w, m, name) for w in (windows or [opt.window]) for m in (full_every or [opt.full_every])
+            for name in LONG_SETTINGS]
     size = LONG_SIZE
     frames = frames or (480 if quick else 3000)
     full_frames = min(full_frames or frames, frames)
+    warm = min(500, frames // 6)
+    kf_from = 10 if quick else 50
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         generate_scene(Path(tmp) / "SynthMultiagent", agents=1, frames=120, size=size, seed=0)
-        for w, m in grid + [(0, 0)]:
+        for w, m, name in grid + [(0, 0, "bounded")]:
             proc = subprocess.run([sys.executable, __file__, "--long-child", tmp, str(size[0]), str(w), str(m),
-                                   str(full_frames if w == 0 else frames), str(full_frames)],
+                                   str(full_frames if w == 0 else frames), str(full_frames), name],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
-                sys.exit(f"long agent run (window {w}, full every {m}) failed:\n{proc.stderr[-3000:]}")
-            runs[(w, m)] = json.loads(proc.stdout.strip().splitlines()[-1])
-    full = runs[(0, 0)]
+                sys.exit(f"long agent run ({name}, window {w}, full every {m}) failed:\n{proc.stderr[-3000:]}")
+            runs[(w, m, name)] = json.loads(proc.stdout.strip().splitlines()[-1])
+    full = runs[(0, 0, "bounded")]
+
+    def label(key) -> str:
+        w, m, name = key
+        return "full" if w == 0 else f"{name[:3]} {w}/{m}"
+
     print(f"\nsynth_agent1, {size[0]}x{size[1]}, {frames} frames (its 120-frame path back and forth), simulated "
-          "prior, local_opt.pixel_stride=2, 1 torch thread; windowed W/M: W keyframes free, a full solve every M "
-          f"keyframes and at the end; full: the whole graph at every keyframe, over {full_frames} frames")
+          "prior, local_opt.pixel_stride=2, 1 torch thread; ref: today's rule (a new keyframe whenever the overlap "
+          "falls, loop neighbours free with all their edges, every loop edge kept); bou: the bounded one (reuse "
+          f"of nearby keyframes, loop neighbours fixed, at most {opt.max_loop_edges} loop edges a keyframe); W/M: W "
+          "keyframes free, a full solve every M keyframes and at the end; full: the bounded rule with the whole "
+          f"graph at every keyframe, over {full_frames} frames")
     print(f"  ATE: at the end of each run; online: after {full_frames} frames, the poses as they stood then; "
-          "ATE/full: the online ATEs' ratio")
-    print(f"{'W/M':>10}{'KF':>6}{'loops':>7}{'solves':>8}{'full':>6}{'graph s':>9}{'wall s':>8}{'ATE':>9}"
-          f"{'online':>9}{'ATE/full':>9}{'peak MB':>9}{'RSS growth':>11}{'kf out':>7}{'edges out':>10}")
-    for (w, m), r in runs.items():
-        name = "full" if w == 0 else f"{w}/{m}"
-        print(f"{name:>10}{r['keyframes']:>6}{r['loop_edges']:>7}{r['solves']:>8}{r['full_solves']:>6}"
-              f"{r['graph_s']:>9.1f}{r['wall_s']:>8.1f}{100 * r['ate_sim3_m']:>7.2f}cm"
-              f"{100 * r['ate_online_m']:>7.2f}cm{r['ate_online_m'] / full['ate_online_m']:>9.3f}{r['peak_rss_mb']:>9.0f}{_growth(r):>9.1f}MB"
-              f"{r['offloaded']:>7}{r['edges_offloaded']:>10}")
+          f"/full: against the full run's; flat: largest deviation of the solve time per keyframe from its median, "
+          f"keyframe {kf_from} to the end; RSS growth: frame {warm} to the end")
+    print(f"{'run':>12}{'KF':>6}{'reuses':>7}{'loops':>7}{'kept':>6}{'solves':>7}{'graph s':>9}{'wall s':>8}"
+          f"{'ms/frame':>14}{'ATE':>9}{'/full':>7}{'online':>9}{'/full':>7}{'flat':>7}{'peak MB':>9}{'RSS growth':>11}")
+    for key, r in runs.items():
+        flat = _flatness(r["solve_s"], kf_from)
+        mspf = f"{_ms_per_frame(r, 0, r['frames'] // 3):.0f}->{_ms_per_frame(r, 2 * r['frames'] // 3, r['frames']):.0f}"
+        print(f"{label(key):>12}{r['keyframes']:>6}{r['reuses']:>7}{r['loop_edges']:>7}{r['loop_edges_kept']:>6}"
+              f"{r['solves']:>7}{r['graph_s']:>9.1f}{r['wall_s']:>8.1f}{mspf:>14}{100 * r['ate_sim3_m']:>7.2f}cm"
+              f"{r['ate_sim3_m'] / full['ate_sim3_m']:>7.3f}{100 * r['ate_online_m']:>7.2f}cm"
+              f"{r['ate_online_m'] / full['ate_online_m']:>7.3f}{'-' if flat is None else f'{100 * flat:.0f}%':>7}"
+              f"{r['peak_rss_mb']:>9.0f}{_growth(r, warm):>9.1f}MB")
     n_kf = max(r["keyframes"] for r in runs.values())
     step = max(10, n_kf // 8)
     edges = list(range(0, n_kf + step, step))
     bins = {key: _bins(r["solve_s"], edges) for key, r in runs.items()}
-    print("  solve seconds per keyframe (median) against keyframes:")
-    print("    " + f"{'keyframes':>10}" + "".join(f"{('full' if w == 0 else f'{w}/{m}'):>10}" for w, m in runs))
+    print("  solve seconds per keyframe (median) against keyframes (-: no keyframe made there):")
+    print("    " + f"{'keyframes':>10}" + "".join(f"{label(key):>12}" for key in runs))
     for n, (lo, hi) in enumerate(zip(edges, edges[1:])):
-        print("    " + f"{f'{lo}-{hi - 1}':>10}" + "".join(f"{b[n]:>10.3f}" for b in bins.values()))
+        print("    " + f"{f'{lo}-{hi - 1}':>10}" + "".join(f"{b[n]:>12.3f}" if np.isfinite(b[n]) else f"{'-':>12}"
+                                                          for b in bins.values()))
     print("  resident MB against frames:")
-    print("    " + f"{'frame':>10}" + "".join(f"{('full' if w == 0 else f'{w}/{m}'):>10}" for w, m in runs))
-    rss = {key: dict(r["rss_mb"]) for key, r in runs.items()}
+    print("    " + f"{'frame':>10}" + "".join(f"{label(key):>12}" for key in runs))
+    rss = {key: {f: mb for f, mb, _ in r["rss_mb"]} for key, r in runs.items()}
     longest = max(runs.values(), key=lambda r: r["frames"])["rss_mb"]
     for k in range(0, len(longest), max(1, len(longest) // 10)):
         n = longest[k][0]
         # each run's sample nearest to frame n (runs of other lengths sample other frames)
         near = [min(rss[key], key=lambda f: abs(f - n)) for key in runs]
-        print("    " + f"{n:>10}" + "".join(f"{rss[key][f]:>10.1f}" if abs(f - n) <= n // 10 else f"{'-':>10}"
+        print("    " + f"{n:>10}" + "".join(f"{rss[key][f]:>12.1f}" if abs(f - n) <= n // 10 else f"{'-':>12}"
                                           for key, f in zip(runs, near)))
     headline = {"long": True, "size": list(size), "frames": frames, "full_frames": full_frames,
                 "ate_full_m": round(full["ate_sim3_m"], 5), "ate_online_full_m": round(full["ate_online_m"], 5),
-                "graph_s_full": round(full["graph_s"], 1), "last_bin_solve_s_full": _last(bins[(0, 0)]),
-                "rss_growth_mb_full": round(_growth(full), 1), "windowed": []}
-    for (w, m), r in runs.items():
+                "runs": []}
+    for key, r in runs.items():
+        w, m, name = key
         if w:
-            headline["windowed"].append({"window": w, "full_every": m, "ate_m": round(r["ate_sim3_m"], 5),
-                                         "ate_online_m": round(r["ate_online_m"], 5),
-                                         "ate_online_ratio": round(r["ate_online_m"] / full["ate_online_m"], 3),
-                                         "graph_s": round(r["graph_s"], 1),
-                                         "last_bin_solve_s": _last(bins[(w, m)]),
-                                         "rss_growth_mb": round(_growth(r), 1)})
+            headline["runs"].append({
+                "setting": name, "window": w, "full_every": m, "keyframes": r["keyframes"], "reuses": r["reuses"],
+                "loop_edges_kept": r["loop_edges_kept"], "ate_m": round(r["ate_sim3_m"], 5),
+                "ate_ratio": round(r["ate_sim3_m"] / full["ate_sim3_m"], 3),
+                "ate_online_m": round(r["ate_online_m"], 5),
+                "ate_online_ratio": round(r["ate_online_m"] / full["ate_online_m"], 3),
+                "graph_s": round(r["graph_s"], 1), "wall_s": round(r["wall_s"], 1),
+                "solve_flatness": _flatness(r["solve_s"], kf_from), "last_bin_solve_s": _last(bins[key]),
+                "rss_growth_mb": round(_growth(r, warm), 1)})
     print(json.dumps(headline))
 
 
@@ -276,10 +332,11 @@ def _last(bins: list[float]) -> Optional[float]:
     return round(done[-1], 4) if done else None
 
 
-def _growth(run: dict) -> float:
-    """Resident memory growth (MB) from the end of warm-up (a tenth of the frames) to the end of the run."""
+def _growth(run: dict, warm: int) -> float:
+    """Resident memory growth (MB) from the sample nearest frame ``warm`` to the end of the run."""
     rss = run["rss_mb"]
-    return rss[-1][1] - rss[len(rss) // 10][1] if len(rss) > 1 else 0.0
+    start = min(rss, key=lambda r: abs(r[0] - warm))
+    return rss[-1][1] - start[1] if len(rss) > 1 else 0.0
 
 
 def main() -> None:
@@ -292,11 +349,12 @@ def main() -> None:
                     help="--long: W, or several to sweep (default: local_opt.window)")
     ap.add_argument("--full-every", type=int, nargs="+", default=None,
                     help="--long: M, or several to sweep (default: local_opt.full_every)")
-    ap.add_argument("--frames", type=int, default=None, help="--long: frames (default 3000, --quick 480)")
+    ap.add_argument("--frames", type=int, default=None,
+                    help="--long: frames (default 3000, --quick 480; e.g. 10000 for a very long run)")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     ap.add_argument("--full-frames", type=int, default=None,
                     help="--long: frames of the whole-graph reference run (default: --frames)")
-    ap.add_argument("--long-child", nargs=6, metavar=("ROOT", "SIZE", "W", "M", "FRAMES", "ATE_AT"),
+    ap.add_argument("--long-child", nargs=7, metavar=("ROOT", "SIZE", "W", "M", "FRAMES", "ATE_AT", "SETTING"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -305,8 +363,8 @@ def main() -> None:
         print(json.dumps(child(prior, root, int(size), out, **extra)))
         return
     if args.long_child:
-        root, size, w, m, frames, ate_at = args.long_child
-        print(json.dumps(long_child(root, int(size), int(w), int(m), int(frames), int(ate_at))))
+        root, size, w, m, frames, ate_at, setting = args.long_child
+        print(json.dumps(long_child(root, int(size), int(w), int(m), int(frames), int(ate_at), setting)))
         return
     print_machine()
     if args.long:

@@ -3,3 +3,10 @@
 inherit: base.yaml
 dataset:
   subsample: 2
+# The paper's keyframe graph: MASt3R-SLAM's keyframe rule (a new keyframe whenever the overlap falls),
+# loop neighbours free in the window with all their edges, every loop edge kept (docs/fidelity.md).
+tracking:
+  keyframe_rule: new
+local_opt:
+  window_loops: free
+  max_loop_edges: 0

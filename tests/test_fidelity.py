@@ -60,3 +60,10 @@ def test_the_evaluation_configs_take_every_second_frame_as_mast3r_slam():
     for name, calib in (("eval_no_calib.yaml", False), ("eval_calib.yaml", True)):
         cfg = load_config(ROOT / "configs" / name)
         assert cfg.dataset.subsample == 2 and cfg.use_calib is calib, name
+
+
+def test_the_evaluation_configs_keep_mast3r_slams_keyframe_graph():
+    for name in ("eval_no_calib.yaml", "eval_calib.yaml"):
+        cfg = load_config(ROOT / "configs" / name)
+        assert cfg.tracking.keyframe_rule == "new", name
+        assert cfg.local_opt.window_loops == "free" and cfg.local_opt.max_loop_edges == 0, name

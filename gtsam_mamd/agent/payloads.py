@@ -38,7 +38,7 @@ class KeyframePayloads:
         keyframes: the agent's keyframe list (indexed by keyframe id; shared, not copied).
         device: the active device of the pointmaps.
         enabled: offload at all (False: :meth:`release` does nothing).
-        edges: the agent's edge list (append-only; shared, not copied).
+        edges: the agent's edge list (shared, not copied; an edge leaves it only after :meth:`forget_edges`).
     """
 
     def __init__(self, keyframes: list[Keyframe], device: torch.device, enabled: bool = True,
@@ -48,6 +48,7 @@ class KeyframePayloads:
         self.device = torch.device(device)
         self.enabled = enabled
         self._away: dict[int, dict] = {}
+        #: id(edge) -> where its matches went (edges stay in the list while away)
         self._edges_away: dict[int, dict] = {}
         self._dir: Optional[tempfile.TemporaryDirectory] = None
         self.offloads = 0
@@ -98,25 +99,26 @@ class KeyframePayloads:
 
     def _release_edges(self) -> None:
         """Move out the matches of every edge whose two keyframes are both out."""
-        for n, e in enumerate(self.edges):
-            if n in self._edges_away or e.i not in self._away or e.j not in self._away:
+        for e in self.edges:
+            if id(e) in self._edges_away or e.i not in self._away or e.j not in self._away:
                 continue
             tensors = {a: getattr(e, a) for a in EDGE_ARRAYS}
             if self.device.type != "cpu":
-                self._edges_away[n] = {a: t.cpu() for a, t in tensors.items()}
+                self._edges_away[id(e)] = {a: t.cpu() for a, t in tensors.items()}
             else:
-                path = self._path(f"edge{n}.npz")
+                path = self._path(f"edge{self.edge_offloads}.npz")
                 np.savez(path, **{a: t.numpy() for a, t in tensors.items()})
-                self._edges_away[n] = {"path": path}
+                self._edges_away[id(e)] = {"path": path}
             for a in EDGE_ARRAYS:
                 setattr(e, a, None)
             self.edge_offloads += 1
 
     def require_edges(self, edges: Iterable[Edge]) -> None:
         """Bring the matches of ``edges`` (members of the edge list) back into active memory."""
-        wanted = {id(e) for e in edges}
-        for n in [n for n in self._edges_away if id(self.edges[n]) in wanted]:
-            away, e = self._edges_away.pop(n), self.edges[n]
+        for e in edges:
+            away = self._edges_away.pop(id(e), None)
+            if away is None:
+                continue
             if "path" not in away:
                 for a in EDGE_ARRAYS:
                     setattr(e, a, away[a].to(self.device))
@@ -124,6 +126,13 @@ class KeyframePayloads:
                 with np.load(away["path"]) as z:
                     for a in EDGE_ARRAYS:
                         setattr(e, a, torch.from_numpy(z[a]))
+                away["path"].unlink()
+
+    def forget_edges(self, edges: Iterable[Edge]) -> None:
+        """Drop the offloaded matches of ``edges``, which are leaving the edge list (call before removing them)."""
+        for e in edges:
+            away = self._edges_away.pop(id(e), None)
+            if away is not None and "path" in away:
                 away["path"].unlink()
 
     def require(self, ids: Iterable[int]) -> None:

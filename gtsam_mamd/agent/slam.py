@@ -4,10 +4,15 @@ The state machine follows MASt3R-SLAM (its ``main.py``, ``tracker.py`` and ``glo
 docs/fidelity.md), single-threaded and deterministic:
 
 - **INIT** (first frame): mono prediction, keyframe 0 at the identity, fixed in all 7 DOF.
-- **TRACKING**: each frame is tracked against the current keyframe and fused into it. When the
-  keyframe rule fires, the frame becomes a keyframe with the pointmap of its tracking pass; it gets
-  an edge to its predecessor (always kept) and to the keyframes retrieval proposes (kept when both
-  directions reach ``local_opt.min_match_frac``); then the whole graph is optimised by LM. As in
+- **TRACKING**: each frame is tracked against the current (reference) keyframe and fused into it.
+  When the keyframe rule fires, with ``tracking.keyframe_rule: reuse`` the tracker first tries the
+  existing keyframes near the frame's pose that retrieval and the covisibility graph propose
+  (:meth:`AgentSLAM._reuse`) and switches its reference to the best one that passes the same rule.
+  Otherwise (always with ``new``, MASt3R-SLAM's rule) the frame becomes a keyframe with the
+  pointmap of its tracking pass; it gets an edge to the reference it was tracked against (always
+  kept) and to the keyframes retrieval proposes (kept when both directions reach
+  ``local_opt.min_match_frac``; each keyframe keeps its ``local_opt.max_loop_edges`` strongest
+  loop edges); then the graph is optimised by LM. As in
   MASt3R-SLAM's ``main.py`` the query returns the top ``retrieval.k`` keyframes and the
   predecessor may be one of them (``retrieval.exclude_predecessor`` keeps it out, so that every
   keyframe gets up to k loop candidates).
@@ -35,10 +40,10 @@ from gtsam_mamd.agent.payloads import KeyframePayloads
 from gtsam_mamd.config import Config
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
-from gtsam_mamd.frontend.keyframes import Keyframe
+from gtsam_mamd.frontend.keyframes import Keyframe, near_keyframes
 from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.frontend.tracking import FrameTracker
-from gtsam_mamd.graph.builder import local_window, optimize_keyframes
+from gtsam_mamd.graph.builder import excess_loops, local_window, optimize_keyframes
 from gtsam_mamd.graph.edges import Edge, match_pairs
 from gtsam_mamd.kinds import EdgeKind, FrameStatus
 from gtsam_mamd.prior.base import PointmapPrior
@@ -82,6 +87,10 @@ class AgentStats:
     reloc_attempts: int = 0
     loop_candidates: int = 0
     loop_edges: int = 0
+    #: loop edges dropped to keep each keyframe's ``local_opt.max_loop_edges`` strongest
+    loop_edges_dropped: int = 0
+    #: times the tracker switched its reference to an existing keyframe instead of making a new one
+    reuses: int = 0
     solves: int = 0
     full_solves: int = 0
     #: tracked frames whose pose solve needed damping (an ill-conditioned, not a lost, frame)
@@ -120,6 +129,10 @@ class AgentSLAM:
         self._velocity: Optional[np.ndarray] = None
         self._T_w0 = np.eye(4) if T_w0 is None else np.asarray(T_w0, dtype=np.float64)
         self._last_full = True
+        #: the keyframe frames are tracked against (the newest one under ``keyframe_rule: new``)
+        self._ref = 0
+        #: (i, j) -> match fraction of each loop edge (its strength, kept while its matches are offloaded)
+        self._strength: dict[tuple[int, int], float] = {}
         #: keyframes of the last windowed solve (kept resident; empty after a whole-graph solve)
         self._last_nodes: set[int] = set()
         self.payloads = KeyframePayloads(self.keyframes, prior.device, enabled=cfg.local_opt.window > 0,
@@ -155,7 +168,7 @@ class AgentSLAM:
         return FrameRecord(frame.index, frame.timestamp, kf.id, np.eye(4), FrameStatus.KEYFRAME)
 
     def _track(self, frame: Frame) -> FrameRecord:
-        kf = self.keyframes[-1]
+        kf = self.keyframes[self._ref]
         res = self.tracker.track(frame, kf, self._pose_guess())
         if not res.ok:
             self.stats.messages.append(f"frame {frame.index}: tracking lost ({res.reason})")
@@ -167,10 +180,56 @@ class AgentSLAM:
         self._velocity = sim3.make(R, t)
         if not res.new_keyframe:
             return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, FrameStatus.TRACKED)
+        if self.cfg.tracking.keyframe_rule == "reuse":
+            reused = self._reuse(frame, res.T_wf)
+            if reused is not None:
+                return reused
         new = self._add_keyframe(frame, res.T_wf, self._initial_map(res.X_ff, res.C_ff))
         self.tracker.reset_matches()
-        self._connect(new)
+        self._connect(new, kf)
         return FrameRecord(frame.index, frame.timestamp, new.id, np.eye(4), FrameStatus.KEYFRAME)
+
+    def _reuse(self, frame: Frame, T_wf: np.ndarray) -> Optional[FrameRecord]:
+        """Switch the reference to an existing keyframe near the frame's pose ``T_wf`` (camera-to-world)
+        that passes the keyframe rule, or None when none does (a new keyframe is needed).
+
+        Candidates: the keyframes that retrieval proposes for the frame and the reference's neighbours
+        in the graph, within ``tracking.reuse_radius`` times the local scale (the larger of the frame's
+        distance to the reference and the median keyframe spacing) and ``tracking.reuse_angle``
+        degrees of the frame, the ``tracking.reuse_tries`` nearest.
+        """
+        cfg = self.cfg.tracking
+        with self.timer.stage("prior"):
+            enc = self.prior.encode(frame)
+        with self.timer.stage("retrieval"):
+            hits = self.index.query(enc.retrieval, k=self.cfg.retrieval.k, min_score=self._min_score,
+                                    agents=[self.agent_id])
+        proposed = {h.keyframe_id for h in hits}
+        proposed |= {n for e in self.edges if self._ref in (e.i, e.j) for n in (e.i, e.j)}
+        proposed.discard(self._ref)
+        # the local scale: how far the frame went from the reference whose overlap fell, or the usual spacing
+        scale = max(float(np.linalg.norm(T_wf[:3, 3] - self.keyframes[self._ref].T_wc[:3, 3])), self._spacing())
+        ids = near_keyframes(T_wf, {k: self.keyframes[k].T_wc for k in sorted(proposed)},
+                             cfg.reuse_radius * scale, cfg.reuse_angle, cfg.reuse_tries)
+        if not ids:
+            return None
+        self.payloads.require(ids)
+        found = self.tracker.best_reference(frame, [self.keyframes[k] for k in ids], T_wf)
+        if found is not None:
+            kf, res = found
+            self.tracker.fuse(kf, res)
+            self._ref = kf.id
+            self.stats.reuses += 1
+        self.release_inactive()
+        if found is None:
+            return None
+        return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, FrameStatus.TRACKED)
+
+    def _spacing(self) -> float:
+        """Median distance between the camera centres of sequential keyframes (world units; 0 without any)."""
+        d = [np.linalg.norm(self.keyframes[e.i].T_wc[:3, 3] - self.keyframes[e.j].T_wc[:3, 3])
+             for e in self.edges if e.kind == EdgeKind.SEQUENTIAL]
+        return float(np.median(d)) if d else 0.0
 
     def _initial_map(self, X: torch.Tensor, C: torch.Tensor) -> CanonicalPointmap:
         """A keyframe's initial canonical map from its own pointmap X (H, W, 3) and confidences C (H, W)."""
@@ -206,7 +265,8 @@ class AgentSLAM:
         if (self.cfg.reloc.strict and len(good) < len(edges)) or not good:
             return lost
         self.keyframes.append(probe)
-        self.edges.extend(good)
+        self._add_loops(good)
+        self._ref = probe.id
         self._index_add(probe)
         self._solve()
         self.stats.relocalisations += 1
@@ -237,9 +297,10 @@ class AgentSLAM:
                                 guesses=guesses, kinds=[kind] * len(targets))
         return edges
 
-    def _connect(self, kf: Keyframe) -> None:
-        """Edges of a new keyframe to its predecessor and to retrieved keyframes, then a solve."""
-        prev = self.keyframes[kf.id - 1]
+    def _connect(self, kf: Keyframe, prev: Keyframe) -> None:
+        """Edges of a new keyframe to the keyframe it was tracked against (``prev``) and to retrieved
+        keyframes, then a solve."""
+        self._ref = kf.id
         with self.timer.stage("prior"):
             enc = self.prior.encode(kf.frame)
         exclude = [(self.agent_id, prev.id)] if self.cfg.retrieval.exclude_predecessor else []
@@ -256,8 +317,24 @@ class AgentSLAM:
             loops = self._match([self.keyframes[i] for i in loop_ids], kf, EdgeKind.LOOP, None)
             accepted = [e for e in loops if e.match_frac >= self.cfg.local_opt.min_match_frac]
             self.stats.loop_edges += len(accepted)
-            self.edges.extend(accepted)
+            self._add_loops(accepted)
         self._solve()
+
+    def _add_loops(self, loops: list[Edge]) -> None:
+        """Add loop edges; then every keyframe they touch keeps its ``local_opt.max_loop_edges``
+        strongest loop edges by match fraction (:func:`excess_loops`)."""
+        for e in loops:
+            self._strength[(e.i, e.j)] = e.match_frac
+        self.edges.extend(loops)
+        drop = excess_loops(self.edges, lambda e: self._strength[(e.i, e.j)], {n for e in loops for n in (e.i, e.j)},
+                            int(self.cfg.local_opt.max_loop_edges))
+        if drop:
+            self.payloads.forget_edges(drop)
+            gone = {id(e) for e in drop}
+            self.edges[:] = [e for e in self.edges if id(e) not in gone]
+            for e in drop:
+                del self._strength[(e.i, e.j)]
+            self.stats.loop_edges_dropped += len(drop)
 
     def _solve(self, full: bool = False) -> None:
         """Optimise the keyframe poses with keyframe 0 (``local_opt.pin`` keyframes) fixed.
@@ -276,7 +353,8 @@ class AgentSLAM:
             if full:
                 nodes, edges, fixed = self.keyframes, self.edges, pinned
             else:
-                free, fixed, edges = local_window(self.edges, range(n - W, n), pinned)
+                free, fixed, edges = local_window(self.edges, range(n - W, n), pinned,
+                                                  free_loops=opt.window_loops == "free")
                 if not fixed:  # the window is not anchored to the rest (e.g. after relocalisation)
                     nodes, edges, fixed, full = self.keyframes, self.edges, pinned, True
                 else:
@@ -295,10 +373,12 @@ class AgentSLAM:
 
     def release_inactive(self) -> None:
         """Move the payloads of the keyframes outside the window out of active memory (none without a
-        window), except those of the last windowed solve, which the next one mostly needs again."""
+        window), except the reference keyframe's and those of the last windowed solve, which the next
+        one mostly needs again."""
         W = int(self.cfg.local_opt.window)
         if W > 0:
-            self.payloads.release(k for k in range(len(self.keyframes) - W) if k not in self._last_nodes)
+            self.payloads.release(k for k in range(len(self.keyframes) - W)
+                                  if k not in self._last_nodes and k != self._ref)
 
     def finish(self) -> None:
         """End of the sequence: a last whole-graph solve unless the last solve was one."""

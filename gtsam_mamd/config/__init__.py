@@ -17,8 +17,8 @@ its :meth:`Config.to_dict` (a manifest's ``config``) with the same checks.
 from gtsam_mamd import CONFIG_DIR
 from gtsam_mamd.config.dataset import DatasetConfig, Resize
 from gtsam_mamd.config.fields import RETIRED_KEYS
-from gtsam_mamd.config.frontend import FilteringMode, MatchingConfig, RelocConfig, TrackingConfig
-from gtsam_mamd.config.graph import LocalOptConfig
+from gtsam_mamd.config.frontend import FilteringMode, KeyframeRule, MatchingConfig, RelocConfig, TrackingConfig
+from gtsam_mamd.config.graph import LocalOptConfig, WindowLoops
 from gtsam_mamd.config.loader import apply_overrides, load_config, parse_override, prior_overrides
 from gtsam_mamd.config.prior import (FAR_DEPTH, DenseAlignParams, DepthNoise, PriorConfig, PriorName, Precision,
                                      RegistrationParams, RGBDConfig, SimulatedNoise)
@@ -27,7 +27,7 @@ from gtsam_mamd.config.run import Config, KernelsConfig
 from gtsam_mamd.config.server import ServerConfig
 
 __all__ = ["CONFIG_DIR", "Config", "DatasetConfig", "DenseAlignParams", "DepthNoise", "FAR_DEPTH", "FilteringMode",
-           "KernelsConfig", "LocalOptConfig", "MatchingConfig", "Precision", "PriorConfig", "PriorName",
+           "KernelsConfig", "KeyframeRule", "LocalOptConfig", "MatchingConfig", "Precision", "PriorConfig", "PriorName",
            "RETIRED_KEYS", "RETRIEVAL_METHOD", "RGBDConfig", "RegistrationParams", "RelocConfig", "Resize",
            "RetrievalConfig", "RetrievalIndexConfig", "ServerConfig", "SimulatedNoise", "TrackingConfig",
-           "apply_overrides", "load_config", "parse_override", "prior_overrides"]
+           "WindowLoops", "apply_overrides", "load_config", "parse_override", "prior_overrides"]

@@ -8,6 +8,9 @@ from typing import Literal
 #: How a keyframe's canonical pointmap fuses new observations (``tracking.filtering_mode``, MASt3R-SLAM's
 #: ``Frame.update_pointmap``).
 FilteringMode = Literal["weighted_pointmap", "weighted_spherical", "best_score", "first", "recent", "indep_conf"]
+#: What the tracker does when its keyframe's overlap falls (``tracking.keyframe_rule``): ``new`` always
+#: makes a new keyframe (MASt3R-SLAM); ``reuse`` first tries nearby existing keyframes (docs/fidelity.md).
+KeyframeRule = Literal["new", "reuse"]
 
 
 @dataclass
@@ -47,6 +50,18 @@ class TrackingConfig:
     filtering_score: str = "median"
     #: Re-matching rounds for priors whose cross-view prediction depends on the pose guess (rgbd).
     reassoc_iters: int = 4
+    #: ``new``: a new keyframe whenever the overlap falls (MASt3R-SLAM); ``reuse``: first switch to the
+    #: best nearby keyframe (proposed by retrieval and the covisibility graph) that passes the same
+    #: test. Default from ``bench/agent.py --long`` (docs/benchmarks.md).
+    keyframe_rule: KeyframeRule = "reuse"
+    #: ``reuse``: keyframes whose camera centre lies within this many times the local scale of the
+    #: current estimate (the larger of its distance to the reference keyframe and the median
+    #: keyframe spacing) ...
+    reuse_radius: float = 1.5
+    #: ... and whose optical axis is within this many degrees of the current one ...
+    reuse_angle: float = 45.0
+    #: ... at most this many, nearest first, are tried.
+    reuse_tries: int = 3
 
 
 @dataclass

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
+
+#: How loop neighbours outside the window enter a windowed solve (``local_opt.window_loops``).
+WindowLoops = Literal["free", "fixed"]
 
 
 @dataclass
@@ -37,3 +41,9 @@ class LocalOptConfig:
     #: at the end). 25: the ATE while running is 1.01x the whole-graph one (1.08x with 0), at the
     #: price of memory that grows with the periodic solves (0 keeps it flattest).
     full_every: int = 25
+    #: Loop neighbours of the window outside it: ``free`` (with all their edges, the keyframes those
+    #: reach fixed; the problem grows with the loops an old keyframe collects) or ``fixed`` (held where
+    #: they are, with only their edges into the window: the problem is bounded by the window).
+    window_loops: WindowLoops = "fixed"
+    #: Most loop edges a keyframe keeps, the strongest by match fraction (0: all).
+    max_loop_edges: int = 8

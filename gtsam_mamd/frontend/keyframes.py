@@ -1,8 +1,10 @@
-"""Keyframes and the keyframe-selection rule (MASt3R-SLAM's ``FrameTracker.track``)."""
+"""Keyframes and the keyframe-selection rule (MASt3R-SLAM's ``FrameTracker.track``), and the choice of
+an existing keyframe to track against instead of a new one (``tracking.keyframe_rule: reuse``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 import torch
@@ -49,4 +51,54 @@ def keyframe_fractions(valid_kf: torch.Tensor, idx_f2k: torch.Tensor, valid_matc
 
 def is_new_keyframe(match_frac: float, unique_frac: float, threshold: float = 0.333) -> bool:
     """New keyframe iff ``min(match_frac, unique_frac) < threshold``."""
-    return min(match_frac, unique_frac) < threshold
+    return keyframe_overlap(match_frac, unique_frac) < threshold
+
+
+def keyframe_overlap(match_frac: float, unique_frac: float) -> float:
+    """The keyframe rule's overlap measure ``min(match_frac, unique_frac)`` (a keyframe is kept while it
+    reaches the threshold)."""
+    return min(match_frac, unique_frac)
+
+
+def near_keyframes(T_wf: np.ndarray, proposals: dict[int, np.ndarray], radius: float, max_angle_deg: float,
+                   limit: int) -> list[int]:
+    """The proposed keyframes whose poses lie near a frame's pose estimate, nearest first.
+
+    Args:
+        T_wf: (4, 4) the frame's camera-to-world pose estimate.
+        proposals: keyframe id -> (4, 4) camera-to-world pose.
+        radius: largest distance between camera centres, in world units.
+        max_angle_deg: largest angle between the optical axes, degrees.
+        limit: most keyframes returned.
+
+    Returns:
+        the ids within ``radius`` and ``max_angle_deg``, by increasing centre distance (ties by id).
+    """
+    def axis(T: np.ndarray) -> np.ndarray:
+        z = np.asarray(T, dtype=np.float64)[:3, 2]
+        return z / np.linalg.norm(z)
+
+    c, z = np.asarray(T_wf, dtype=np.float64)[:3, 3], axis(T_wf)
+    cos_max = np.cos(np.radians(max_angle_deg))
+    near = []
+    for k, T in proposals.items():
+        d = float(np.linalg.norm(np.asarray(T, dtype=np.float64)[:3, 3] - c))
+        if d <= radius and float(axis(T) @ z) >= cos_max:
+            near.append((d, k))
+    return [k for _, k in sorted(near)[:max(0, int(limit))]]
+
+
+def choose_reference(overlaps: dict[int, float], threshold: float = 0.333) -> Optional[int]:
+    """The keyframe to track against next among tried ones, or None when a new keyframe is needed.
+
+    Args:
+        overlaps: keyframe id -> :func:`keyframe_overlap` of the frame tracked against it (unset for
+            keyframes where tracking failed).
+        threshold: the keyframe rule's threshold (``tracking.match_frac_thresh``).
+
+    Returns:
+        the id of largest overlap among those that pass the keyframe rule (``not``
+        :func:`is_new_keyframe`; ties by the smaller id), else None.
+    """
+    passing = [(-o, k) for k, o in overlaps.items() if o >= threshold]
+    return min(passing)[1] if passing else None

@@ -13,6 +13,10 @@ One call of :meth:`FrameTracker.track` processes frame f against the current key
 5. the keyframe's canonical map fuses ``T_kf X_kf`` with confidence ``C_kf``;
 6. the keyframe rule decides whether f becomes the next keyframe.
 
+:meth:`FrameTracker.best_reference` tracks a frame against several existing keyframes without
+fusing and keeps the best one that passes the keyframe rule (``tracking.keyframe_rule: reuse``; a
+mode that localises in a fixed map can call it alone).
+
 Priors whose cross-view prediction depends on the pose guess (``rgbd``) repeat 1-4 with the
 updated pose, up to ``tracking.reassoc_iters`` times (projective ICP). When such a prior also
 returns the pose it placed ``X_kf`` with (``pred.T_ij``, its own checked alignment), step 4 starts
@@ -24,7 +28,7 @@ away from it (a runaway on badly conditioned matches) is replaced by it, and one
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 import torch
@@ -33,7 +37,8 @@ from factors import sim3
 from gtsam_mamd.config import MatchingConfig, TrackingConfig
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.frontend.geometry import pixel_grid
-from gtsam_mamd.frontend.keyframes import Keyframe, is_new_keyframe, keyframe_fractions
+from gtsam_mamd.frontend.keyframes import (Keyframe, choose_reference, is_new_keyframe, keyframe_fractions,
+                                           keyframe_overlap)
 from gtsam_mamd.frontend.matching import match
 from gtsam_mamd.frontend.pose import pixel_residual_fn, ray_residual_fn, solve_pose
 from gtsam_mamd.frontend.residual import ResidualModel
@@ -65,6 +70,9 @@ class TrackResult:
         idx_f2k: (H*W,) the refined matches, reused as the next frame's initialisation.
         iterations: Gauss-Newton iterations of the last round.
         damped: iterations of the last round solved with damping (an ill-conditioned system).
+        overlap: the keyframe rule's ``min(match_frac_k, unique_frac)``.
+        fusion: the keyframe's points seen from the frame, in the keyframe's camera (H, W, 3), and
+            their confidences (H, W), until :meth:`FrameTracker.fuse` has fused them (then None).
     """
 
     ok: bool
@@ -79,6 +87,8 @@ class TrackResult:
     idx_f2k: Optional[torch.Tensor] = None
     iterations: int = 0
     damped: int = 0
+    overlap: float = 0.0
+    fusion: Optional[tuple[torch.Tensor, torch.Tensor]] = None
 
 
 class FrameTracker:
@@ -97,8 +107,9 @@ class FrameTracker:
         """Forget the previous matches (after a new keyframe or a relocalisation)."""
         self.idx_init = None
 
-    def track(self, frame: Frame, keyframe: Keyframe, T_wf_guess: np.ndarray) -> TrackResult:
-        """Track ``frame`` against ``keyframe`` from the pose guess (both camera-to-world)."""
+    def track(self, frame: Frame, keyframe: Keyframe, T_wf_guess: np.ndarray, fuse: bool = True) -> TrackResult:
+        """Track ``frame`` against ``keyframe`` from the pose guess (both camera-to-world); with ``fuse``
+        the keyframe's canonical map fuses the frame's prediction (else :meth:`fuse` may do it later)."""
         cfg = self.cfg
         T_kf = sim3.inverse(keyframe.T_wc) @ np.asarray(T_wf_guess, dtype=np.float64)
         rounds = max(1, cfg.reassoc_iters) if self.prior.capabilities.needs_pose_guess else 1
@@ -139,13 +150,47 @@ class FrameTracker:
             T_kf = T_new
             if moved < REASSOC_TOL or agrees:
                 break
-        with self.timer.stage("fusion"):
-            T_t = torch.as_tensor(T_kf, dtype=pred.X_ji.dtype, device=pred.X_ji.device)
-            keyframe.pointmap.update(sim3.act(T_t, pred.X_ji), pred.C_ji, cfg.filtering_mode, cfg.filtering_score)
+        T_t = torch.as_tensor(T_kf, dtype=pred.X_ji.dtype, device=pred.X_ji.device)
         match_frac_k, unique_frac = keyframe_fractions(valid_kf, idx, valid_match, H * W)
         new_kf = is_new_keyframe(match_frac_k, unique_frac, cfg.match_frac_thresh)
-        return TrackResult(True, "", keyframe.T_wc @ T_kf, T_kf, match_frac, unique_frac, new_kf,
-                           pred.X_ii, pred.C_ii, idx, sol.iterations, sol.damped)
+        out = TrackResult(True, "", keyframe.T_wc @ T_kf, T_kf, match_frac, unique_frac, new_kf,
+                          pred.X_ii, pred.C_ii, idx, sol.iterations, sol.damped,
+                          keyframe_overlap(match_frac_k, unique_frac), (sim3.act(T_t, pred.X_ji), pred.C_ji))
+        if fuse:
+            self.fuse(keyframe, out)
+        return out
+
+    def fuse(self, keyframe: Keyframe, res: TrackResult) -> None:
+        """Fuse a successful result's prediction into the keyframe it was tracked against (once)."""
+        if res.fusion is None:
+            return
+        with self.timer.stage("fusion"):
+            keyframe.pointmap.update(*res.fusion, self.cfg.filtering_mode, self.cfg.filtering_score)
+        res.fusion = None
+
+    def best_reference(self, frame: Frame, candidates: Sequence[Keyframe], T_wf_guess: np.ndarray
+                       ) -> Optional[tuple[Keyframe, TrackResult]]:
+        """Track ``frame`` against each candidate keyframe from the pose guess (camera-to-world), from
+        fresh matches and without fusing, and keep the best that passes the keyframe rule
+        (:func:`~gtsam_mamd.frontend.keyframes.choose_reference`).
+
+        Returns:
+            (keyframe, result) of the chosen one, unfused, with the tracker's matches set to its
+            own; None when none passes (the tracker's matches are then those it had before).
+        """
+        kept = self.idx_init
+        results: dict[int, tuple[Keyframe, TrackResult, Optional[torch.Tensor]]] = {}
+        for kf in candidates:
+            self.idx_init = None
+            res = self.track(frame, kf, T_wf_guess, fuse=False)
+            if res.ok:
+                results[kf.id] = (kf, res, self.idx_init)
+        best = choose_reference({k: r.overlap for k, (_, r, _) in results.items()}, self.cfg.match_frac_thresh)
+        if best is None:
+            self.idx_init = kept
+            return None
+        kf, res, self.idx_init = results[best]
+        return kf, res
 
     def _residual(self, frame: Frame, keyframe: Keyframe, X_f: torch.Tensor, sqrt_q: torch.Tensor):
         """Residual of the matched frame points ``X_f`` (N, 3) (on their rays when calibrated)."""

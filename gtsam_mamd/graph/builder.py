@@ -20,7 +20,7 @@ stops when the error decreases by less than :data:`LM_RELATIVE_TOL` of itself.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping, Optional
+from typing import Callable, Iterable, Mapping, Optional, Sequence
 
 import gtsam
 import numpy as np
@@ -219,7 +219,7 @@ def optimize_keyframes(keyframes: Mapping[int, Keyframe], edges: Iterable[Edge],
     return GraphSolution(poses, error_before, graph.error(result), iterations, costs, inliers)
 
 
-def local_window(edges: Iterable[Edge], newest: Iterable[int], pinned: Iterable[int] = ()
+def local_window(edges: Iterable[Edge], newest: Iterable[int], pinned: Iterable[int] = (), free_loops: bool = True
                  ) -> tuple[set[int], set[int], list[Edge]]:
     """The windowed sub-problem of a keyframe graph.
 
@@ -227,20 +227,57 @@ def local_window(edges: Iterable[Edge], newest: Iterable[int], pinned: Iterable[
         edges: every edge of the graph.
         newest: the window's keyframes (the last W).
         pinned: gauge keyframes, never free.
+        free_loops: the keyframes joined to the window by a loop edge (kind other than
+            ``sequential``) are free too (``local_opt.window_loops: free``); else they stay fixed.
 
     Returns:
-        (free, fixed, edges): free = the window and the keyframes joined to it by a loop edge
-        (kind other than ``sequential``), minus ``pinned``; edges = those with a free end; fixed =
-        their other ends (the window's boundary, held where they are).
+        (free, fixed, edges): free = the window (and with ``free_loops`` its loop neighbours), minus
+        ``pinned``; edges = those with a free end; fixed = their other ends (the window's boundary,
+        held where they are). Without ``free_loops`` the problem holds only the window's own edges,
+        so its size does not grow with the loops that old keyframes collect.
     """
     edges = list(edges)
     window = set(newest)
     pinned = set(pinned)
     free = set(window)
-    for e in edges:
+    for e in edges if free_loops else ():
         if e.kind != "sequential" and (e.i in window or e.j in window):
             free.update((e.i, e.j))
     free -= pinned
     used = [e for e in edges if e.i in free or e.j in free]
     fixed = {n for e in used for n in (e.i, e.j)} - free
     return free, fixed, used
+
+
+def excess_loops(edges: Sequence[Edge], strength: Callable[[Edge], float], nodes: Iterable[int], K: int
+                 ) -> list[Edge]:
+    """The loop edges to drop so that each of ``nodes`` keeps its ``K`` strongest.
+
+    Args:
+        edges: every edge of the graph.
+        strength: an edge's strength (e.g. its match fraction); larger is kept.
+        nodes: the keyframes to check (those that just got new loop edges).
+        K: most loop edges (kind other than ``sequential``) a keyframe keeps; 0 keeps all.
+
+    Returns:
+        the edges to drop, weakest first per node (ties by (i, j)); an edge that is the last one of
+        either of its keyframes is kept, so that no keyframe leaves the graph.
+    """
+    if K <= 0:
+        return []
+    degree: dict[int, int] = {}
+    for e in edges:
+        for n in (e.i, e.j):
+            degree[n] = degree.get(n, 0) + 1
+    drop: list[Edge] = []
+    gone: set[int] = set()
+    for node in sorted(set(nodes)):
+        mine = sorted((e for e in edges if e.kind != "sequential" and node in (e.i, e.j) and id(e) not in gone),
+                      key=lambda e: (-strength(e), e.i, e.j))
+        for e in mine[K:]:
+            if degree[e.i] > 1 and degree[e.j] > 1:
+                drop.append(e)
+                gone.add(id(e))
+                degree[e.i] -= 1
+                degree[e.j] -= 1
+    return drop

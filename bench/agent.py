@@ -16,8 +16,8 @@ time (stage ``viz``) and the recording's size. Goal: at most 10 % slower.
 120-frame path played forwards and backwards again and again (a long stay in one room: every pass
 revisits the same places). Each in its own process, side by side: today's rule (``reference``:
 MASt3R-SLAM's keyframe rule, a new keyframe on every pass; loop neighbours free in the window with
-all their edges; every loop edge kept) and the bounded one (``bounded``: reuse of nearby keyframes,
-loop neighbours fixed, ``local_opt.max_loop_edges``), both with the windowed solve (``local_opt.window``
+all their edges; every loop edge kept; all runs at once) and the bounded one (``bounded``: reuse of nearby keyframes,
+loop neighbours fixed, at most 8 loop edges a keyframe), both with the windowed solve (``local_opt.window``
 W and ``full_every`` M, the defaults unless ``--window``/``--full-every``), and the bounded rule
 solving the whole graph at every keyframe (W = 0). It prints the keyframes, the solve time per
 keyframe against the keyframe count and its flatness, ms per frame in the first and last third,
@@ -142,11 +142,14 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * resource.getpagesize() / MB
 
 
+#: Most loop edges a keyframe keeps in ``--long``'s bounded setting.
+BOUNDED_LOOP_EDGES = 8
 #: ``--long``'s two keyframe and window settings: today's (MASt3R-SLAM's keyframe rule, loop neighbours free
-#: with all their edges, every loop edge kept) and the bounded one (reuse, loop neighbours fixed, the
-#: config's ``local_opt.max_loop_edges``).
+#: with all their edges, every loop edge kept; the defaults) and the bounded one (reuse, loop neighbours
+#: fixed, at most :data:`BOUNDED_LOOP_EDGES` loop edges a keyframe).
 LONG_SETTINGS = {"reference": ("tracking.keyframe_rule=new", "local_opt.window_loops=free", "local_opt.max_loop_edges=0"),
-                 "bounded": ("tracking.keyframe_rule=reuse", "local_opt.window_loops=fixed")}
+                 "bounded": ("tracking.keyframe_rule=reuse", "local_opt.window_loops=fixed",
+                             f"local_opt.max_loop_edges={BOUNDED_LOOP_EDGES}")}
 
 
 def long_child(data_root: str, size: int, window: int, full_every: int, frames: int, ate_at: int,
@@ -257,13 +260,16 @@ def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[li
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         generate_scene(Path(tmp) / "SynthMultiagent", agents=1, frames=120, size=size, seed=0)
-        for w, m, name in grid + [(0, 0, "bounded")]:
-            proc = subprocess.run([sys.executable, __file__, "--long-child", tmp, str(size[0]), str(w), str(m),
-                                   str(full_frames if w == 0 else frames), str(full_frames), name],
-                                  capture_output=True, text=True)
+        # all runs at once, each in its own process: they share the machine alike, and a long bench ends sooner
+        procs = {(w, m, name): subprocess.Popen([sys.executable, __file__, "--long-child", tmp, str(size[0]), str(w),
+                                                 str(m), str(full_frames if w == 0 else frames), str(full_frames),
+                                                 name], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                 for w, m, name in grid + [(0, 0, "bounded")]}
+        for (w, m, name), proc in procs.items():
+            out, err = proc.communicate()
             if proc.returncode != 0:
-                sys.exit(f"long agent run ({name}, window {w}, full every {m}) failed:\n{proc.stderr[-3000:]}")
-            runs[(w, m, name)] = json.loads(proc.stdout.strip().splitlines()[-1])
+                sys.exit(f"long agent run ({name}, window {w}, full every {m}) failed:\n{err[-3000:]}")
+            runs[(w, m, name)] = json.loads(out.strip().splitlines()[-1])
     full = runs[(0, 0, "bounded")]
 
     def label(key) -> str:
@@ -273,7 +279,7 @@ def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[li
     print(f"\nsynth_agent1, {size[0]}x{size[1]}, {frames} frames (its 120-frame path back and forth), simulated "
           "prior, local_opt.pixel_stride=2, 1 torch thread; ref: today's rule (a new keyframe whenever the overlap "
           "falls, loop neighbours free with all their edges, every loop edge kept); bou: the bounded one (reuse "
-          f"of nearby keyframes, loop neighbours fixed, at most {opt.max_loop_edges} loop edges a keyframe); W/M: W "
+          f"of nearby keyframes, loop neighbours fixed, at most {BOUNDED_LOOP_EDGES} loop edges a keyframe); W/M: W "
           "keyframes free, a full solve every M keyframes and at the end; full: the bounded rule with the whole "
           f"graph at every keyframe, over {full_frames} frames")
     print(f"  ATE: at the end of each run; online: after {full_frames} frames, the poses as they stood then; "

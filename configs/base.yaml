@@ -91,7 +91,7 @@ tracking:
   filtering_mode: weighted_pointmap
   filtering_score: median  # median | mean (best_score mode only)
   reassoc_iters: 4
-  keyframe_rule: reuse  # new (MASt3R-SLAM: always a new keyframe) | reuse (first a nearby existing one)
+  keyframe_rule: new  # new (MASt3R-SLAM: always a new keyframe) | reuse (first a nearby existing one)
   reuse_radius: 1.5  # reuse: candidates within this many times max(distance to the reference, median spacing) ...
   reuse_angle: 45.0  # ... and this many degrees of viewing direction ...
   reuse_tries: 3  # ... at most this many, nearest first
@@ -114,8 +114,8 @@ local_opt:
   pixel_stride: 1
   window: 6  # windowed solve: last W keyframes and their loop neighbours free (0: whole graph)
   full_every: 25  # whole graph every M keyframes and at the end
-  window_loops: fixed  # loop neighbours outside the window: fixed (only their edges into it) | free
-  max_loop_edges: 8  # most loop edges a keyframe keeps, strongest first (0: all)
+  window_loops: free  # loop neighbours outside the window: free (with all their edges) | fixed (only their edges into it)
+  max_loop_edges: 0  # most loop edges a keyframe keeps, strongest first (0: all)
 
 retrieval:
   k: 3

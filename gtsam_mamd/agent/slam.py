@@ -7,7 +7,8 @@ docs/fidelity.md), single-threaded and deterministic:
 - **TRACKING**: each frame is tracked against the current (reference) keyframe and fused into it.
   When the keyframe rule fires, with ``tracking.keyframe_rule: reuse`` the tracker first tries the
   existing keyframes near the frame's pose that retrieval and the covisibility graph propose
-  (:meth:`AgentSLAM._reuse`) and switches its reference to the best one that passes the same rule.
+  (:meth:`AgentSLAM._reuse`) and switches its reference to the best one that passes the same rule;
+  a loop edge between the two references (when they have none) then tells the graph of the revisit.
   Otherwise (always with ``new``, MASt3R-SLAM's rule) the frame becomes a keyframe with the
   pointmap of its tracking pass; it gets an edge to the reference it was tracked against (always
   kept) and to the keyframes retrieval proposes (kept when both directions reach
@@ -215,15 +216,30 @@ class AgentSLAM:
             return None
         self.payloads.require(ids)
         found = self.tracker.best_reference(frame, [self.keyframes[k] for k in ids], T_wf)
-        if found is not None:
-            kf, res = found
-            self.tracker.fuse(kf, res)
-            self._ref = kf.id
-            self.stats.reuses += 1
-        self.release_inactive()
         if found is None:
+            self.release_inactive()
             return None
+        kf, res = found
+        self.tracker.fuse(kf, res)
+        old, self._ref = self._ref, kf.id
+        self.stats.reuses += 1
+        self._close_loop(old, kf.id)
+        self.release_inactive()
         return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, FrameStatus.TRACKED)
+
+    def _close_loop(self, a: int, b: int) -> None:
+        """After a switch of reference from keyframe ``a`` to ``b``: a loop edge between them when they have
+        none and it reaches ``local_opt.min_match_frac``, then a solve, so that the graph learns the revisit."""
+        if any({e.i, e.j} == {a, b} for e in self.edges):
+            return
+        i, j = sorted((a, b))
+        self.stats.loop_candidates += 1
+        loops = [e for e in self._match([self.keyframes[i]], self.keyframes[j], EdgeKind.LOOP, None)
+                 if e.match_frac >= self.cfg.local_opt.min_match_frac]
+        if loops:
+            self.stats.loop_edges += len(loops)
+            self._add_loops(loops)
+            self._solve()
 
     def _spacing(self) -> float:
         """Median distance between the camera centres of sequential keyframes (world units; 0 without any)."""

@@ -52,8 +52,10 @@ class TrackingConfig:
     reassoc_iters: int = 4
     #: ``new``: a new keyframe whenever the overlap falls (MASt3R-SLAM); ``reuse``: first switch to the
     #: best nearby keyframe (proposed by retrieval and the covisibility graph) that passes the same
-    #: test. Default from ``bench/agent.py --long`` (docs/benchmarks.md).
-    keyframe_rule: KeyframeRule = "reuse"
+    #: test. Default from ``bench/agent.py --long --quick`` (480 frames of revisits): ``reuse`` keeps 13
+    #: keyframes against 57 and flat solve time and memory, but its ATE is 1.18x at the end and 1.87x
+    #: online that of ``new`` (docs/benchmarks.md), so ``new`` stays the default.
+    keyframe_rule: KeyframeRule = "new"
     #: ``reuse``: keyframes whose camera centre lies within this many times the local scale of the
     #: current estimate (the larger of its distance to the reference keyframe and the median
     #: keyframe spacing) ...

@@ -43,7 +43,8 @@ class LocalOptConfig:
     full_every: int = 25
     #: Loop neighbours of the window outside it: ``free`` (with all their edges, the keyframes those
     #: reach fixed; the problem grows with the loops an old keyframe collects) or ``fixed`` (held where
-    #: they are, with only their edges into the window: the problem is bounded by the window).
-    window_loops: WindowLoops = "fixed"
-    #: Most loop edges a keyframe keeps, the strongest by match fraction (0: all).
-    max_loop_edges: int = 8
+    #: they are, with only their edges into the window: the problem is bounded by the window). ``free``
+    #: stays the default with ``tracking.keyframe_rule: new``; ``fixed`` was measured only with ``reuse``.
+    window_loops: WindowLoops = "free"
+    #: Most loop edges a keyframe keeps, the strongest by match fraction (0: all, the default, as MASt3R-SLAM).
+    max_loop_edges: int = 0

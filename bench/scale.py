@@ -7,6 +7,17 @@ the fusion's stage split and peak memory, keyframes and edges, and the growth ex
 figure against N (log-log slope).
 
     python bench/scale.py [--quick]
+
+``--keyframes N`` measures the server's memory against the keyframes it fuses instead, with and
+without ``server.memory_budget``: ``--agents`` agents (16 at most, one synthetic scene) of N / agents
+keyframes each, made straight from the scene's ground truth as bench/fuse.py makes them (no tracking;
+64x48 images, one robust round of 10 LM iterations, so that the server is what runs), fused at
+``--steps`` sizes up to N (the first agents of the fleet), each size twice, unbounded and with
+``--budget`` MB, each fusion in a process of its own from a cold pair cache. For each: wall time,
+peak resident memory, the payload cache's peak bytes and decodes, and the matched pairs' bytes
+(the other state that grows with the keyframes). ``--quick``: 4 agents, 48 keyframes.
+
+    python bench/scale.py --keyframes 5000 [--agents 16] [--budget 64] [--steps 3] [--quick]
 """
 
 from __future__ import annotations
@@ -30,22 +41,115 @@ SIZE = (128, 96)
 OVERRIDES = ("dataset.img_size=128", "local_opt.pixel_stride=2")
 
 
-def fuse_child(out: str, urls: list[str]) -> dict:
+#: The memory run (``--keyframes``): small images and one robust round, so that the server's state is measured.
+MEMORY_SIZE = (64, 48)
+MEMORY_OVERRIDES = ("dataset.img_size=64", "local_opt.pixel_stride=2", "server.k_intra=1", "server.k_inter=2",
+                    "server.robust_iters=1", "server.max_iters=10")
+MB = 1e6
+
+
+def fuse_child(out: str, urls: list[str], overrides: tuple[str, ...] = OVERRIDES) -> dict:
     """The server's fusion in this (child) process; returns its figures."""
     import torch
 
     from gtsam_mamd.config import load_config
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
+    from gtsam_mamd.server.loops import PairCache
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    res = fuse(urls, out, make_prior("simulated", device="cpu"), load_config(overrides=OVERRIDES))
+    pairs = PairCache()
+    res = fuse(urls, out, make_prior("simulated", device="cpu"), load_config(overrides=overrides), cache=pairs)
     c = res.report["counts"]
     return {"fuse_s": time.perf_counter() - t0, "timings": res.report["timings"], "keyframes": c["keyframes"],
             "graph_edges": c["graph_edges"], "candidates": c["candidates"],
             "components": len(res.report["components"]),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3}
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
+            "payload_cache": res.report["payload_cache"], "pair_cache_mb": pairs.nbytes / MB}
+
+
+def child(out: Path, urls: list[str], overrides: tuple[str, ...]) -> dict:
+    """:func:`fuse_child` in a fresh process (its peak memory is its own)."""
+    proc = subprocess.run([sys.executable, __file__, "--fuse-child", str(out), *urls,
+                           *[a for o in overrides for a in ("--override", o)]], capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.exit(f"fusion of {len(urls)} submaps failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def memory_run(total: int, agents: int, budget_mb: float, steps: int, tmp: Path) -> dict:
+    """Peak server memory against keyframes fused, unbounded and with the budget (see the docstring)."""
+    from bench.fuse import make_submap
+    from gtsam_mamd.config import load_config
+    from gtsam_mamd.data.synth import generate_scene
+    from gtsam_mamd.prior import make_prior
+    from gtsam_mamd.submap.writer import write_submap
+
+    per_agent = max(2, total // agents)
+    cfg = load_config(overrides=MEMORY_OVERRIDES)
+    prior = make_prior("simulated", device="cpu")
+    t0 = time.perf_counter()
+    scene = generate_scene(tmp / "scene", scene="mem", agents=agents, frames=2 * per_agent, size=MEMORY_SIZE, seed=0)
+    rng = np.random.default_rng(0)
+    urls = []
+    for a in range(agents):
+        url = str(tmp / "submaps" / f"agent{a + 1}")
+        write_submap(url, make_submap(scene / f"mem_part{a + 1}", f"agent{a + 1}", a, prior, cfg, rng))
+        urls.append(url)
+    make_s = time.perf_counter() - t0
+    print(f"  {agents} submaps of {per_agent} keyframes made in {make_s:.0f} s", file=sys.stderr)
+    sizes = sorted({max(1, round(agents * (k + 1) / steps)) for k in range(steps)})
+    rows = []
+    for n in sizes:
+        row = {"agents": n}
+        for label, extra in (("unbounded", ()), ("budget", (f"server.memory_budget={budget_mb}",))):
+            r = child(tmp / f"fused{n}_{label}", urls[:n], MEMORY_OVERRIDES + extra)
+            row["keyframes"] = r["keyframes"]
+            row[label] = {"fuse_s": r["fuse_s"], "peak_rss_mb": r["peak_rss_mb"], "edges_s": r["timings"]["edges"],
+                          "graph_s": r["timings"]["graph"], "graph_edges": r["graph_edges"],
+                          "payload_peak_mb": r["payload_cache"]["peak_bytes"] / MB,
+                          "decoded": r["payload_cache"]["decoded"], "max_decodes": r["payload_cache"]["max_decodes"],
+                          "pair_cache_mb": r["pair_cache_mb"]}
+            print(f"  {row['keyframes']} keyframes, {label}: {r['fuse_s']:.0f} s, {r['peak_rss_mb']:.0f} MB",
+                  file=sys.stderr)
+        rows.append(row)
+    return {"agents": agents, "keyframes_per_agent": per_agent, "budget_mb": budget_mb, "make_s": make_s,
+            "rows": rows}
+
+
+def print_memory(run: dict) -> dict:
+    """The memory run's table; returns its headline figures."""
+    print(f"\n{run['agents']} agents x {run['keyframes_per_agent']} keyframes at {MEMORY_SIZE[0]}x{MEMORY_SIZE[1]}, "
+          f"simulated prior, submaps from ground truth (made in {run['make_s']:.0f} s); budget {run['budget_mb']} MB")
+    print(f"{'KF':>5} {'edges':>6} | {'fuse s':>7} {'RSS MB':>7} {'payload MB':>10} {'pairs MB':>8} | "
+          f"{'fuse s':>7} {'RSS MB':>7} {'payload MB':>10} {'decodes':>8} {'max/KF':>6} | {'RSS ratio':>9}")
+    print(f"{'':>12} | {'unbounded':^36} | {'with the budget':^44} |")
+    for r in run["rows"]:
+        u, b = r["unbounded"], r["budget"]
+        print(f"{r['keyframes']:>5} {u['graph_edges']:>6} | {u['fuse_s']:>7.1f} {u['peak_rss_mb']:>7.0f} "
+              f"{u['payload_peak_mb']:>10.1f} {u['pair_cache_mb']:>8.1f} | {b['fuse_s']:>7.1f} {b['peak_rss_mb']:>7.0f} "
+              f"{b['payload_peak_mb']:>10.1f} {b['decoded']:>8} {b['max_decodes']:>6} | "
+              f"{b['peak_rss_mb'] / u['peak_rss_mb']:>9.2f}")
+    kf = [r["keyframes"] for r in run["rows"]]
+    last = run["rows"][-1]
+    head = {"keyframes": kf, "budget_mb": run["budget_mb"],
+            "rss_mb_unbounded": [round(r["unbounded"]["peak_rss_mb"]) for r in run["rows"]],
+            "rss_mb_budget": [round(r["budget"]["peak_rss_mb"]) for r in run["rows"]],
+            "payload_mb_unbounded": [round(r["unbounded"]["payload_peak_mb"], 1) for r in run["rows"]],
+            "payload_mb_budget": [round(r["budget"]["payload_peak_mb"], 1) for r in run["rows"]],
+            "fuse_s_unbounded": [round(r["unbounded"]["fuse_s"], 1) for r in run["rows"]],
+            "fuse_s_budget": [round(r["budget"]["fuse_s"], 1) for r in run["rows"]],
+            "time_ratio_budget": round(last["budget"]["fuse_s"] / last["unbounded"]["fuse_s"], 2)}
+    if len(kf) > 1:
+        for label in ("unbounded", "budget"):
+            rss = [r[label]["peak_rss_mb"] for r in run["rows"]]
+            head[f"rss_mb_per_1000_kf_{label}"] = round(1000 * float(np.polyfit(kf, rss, 1)[0]), 1)
+            head[f"fuse_s_growth_{label}"] = round(slope(kf, [r[label]["fuse_s"] for r in run["rows"]]), 2)
+        print("growth per 1000 keyframes: RSS unbounded {rss_mb_per_1000_kf_unbounded} MB, with the budget "
+              "{rss_mb_per_1000_kf_budget} MB; fusion time exponent unbounded {fuse_s_growth_unbounded}, "
+              "with the budget {fuse_s_growth_budget}".format(**head))
+    return head
 
 
 def one_fleet(n: int, frames: int, tmp: Path) -> dict:
@@ -65,11 +169,7 @@ def one_fleet(n: int, frames: int, tmp: Path) -> dict:
     failed = [o.error for o in outcomes if not o.ok]
     if failed:
         sys.exit(f"{n} agents: {len(failed)} failed: {failed[0]}")
-    proc = subprocess.run([sys.executable, __file__, "--fuse-child", str(tmp / f"run{n}" / "fused"),
-                           *[j.out for j in jobs]], capture_output=True, text=True)
-    if proc.returncode != 0:
-        sys.exit(f"fusion of {n} agents failed:\n{proc.stderr[-3000:]}")
-    fused = json.loads(proc.stdout.strip().splitlines()[-1])
+    fused = child(tmp / f"run{n}" / "fused", [j.out for j in jobs], OVERRIDES)
     return {"agents": n, "agents_s": agents_s, "run_s": agents_s + fused["fuse_s"], **fused}
 
 
@@ -81,12 +181,24 @@ def slope(x: list[float], y: list[float]) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="2 and 4 agents, 24 frames each")
+    ap.add_argument("--keyframes", type=int, help="the memory run instead: this many keyframes in all")
+    ap.add_argument("--agents", type=int, default=16, help="agents of the memory run (1 to 16)")
+    ap.add_argument("--budget", type=float, default=64.0, help="server.memory_budget of the memory run, MB")
+    ap.add_argument("--steps", type=int, default=3, help="fleet sizes of the memory run, up to all its agents")
     ap.add_argument("--fuse-child", nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--override", action="append", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.fuse_child:
-        print(json.dumps(fuse_child(args.fuse_child[0], args.fuse_child[1:])))
+        overrides = OVERRIDES if args.override is None else tuple(args.override)
+        print(json.dumps(fuse_child(args.fuse_child[0], args.fuse_child[1:], overrides)))
         return
     print_machine()
+    if args.keyframes is not None:
+        total, agents, steps = (48, 4, 2) if args.quick else (args.keyframes, min(16, args.agents), args.steps)
+        with tempfile.TemporaryDirectory() as tmp:
+            run = memory_run(total, agents, args.budget, steps, Path(tmp))
+        print(json.dumps({"memory": print_memory(run)}))
+        return
     fleet, frames = ([2, 4], 24) if args.quick else ([2, 4, 8, 16], 40)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -160,6 +160,7 @@ server:
   color_by_agent: false
   max_submap_keyframes: 100000  # untrusted submaps: more keyframes are refused
   max_payload_bytes: 2147483648  # untrusted submaps: larger payload files (or npz members) are refused
+  memory_budget: null  # MB (10^6 bytes) of decoded keyframe payloads held in memory; null or 0: unbounded
 
 kernels:
   backend: auto  # auto: compiled CPU kernels (numba, the `fast` extra) when installed; torch: always torch

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
+from gtsam_mamd.errors import ConfigError
+
 
 @dataclass
 class ServerConfig:
@@ -59,3 +61,11 @@ class ServerConfig:
     max_submap_keyframes: int = 100_000
     #: Submaps are untrusted: a payload file (or an npz member, uncompressed) larger than this is refused.
     max_payload_bytes: int = 2 ** 31
+    #: Megabytes (10^6 bytes) of decoded keyframe payloads (pointmaps, confidences, images, encodings)
+    #: the server keeps in memory; the rest stay in the submap store and are read again when needed
+    #: (server/payload_cache.py). None or 0: unbounded (each keyframe is decoded once per fusion).
+    memory_budget: Optional[float] = None
+
+    def __post_init__(self) -> None:
+        if self.memory_budget is not None and not self.memory_budget >= 0:
+            raise ConfigError(f"server.memory_budget: expected megabytes >= 0 (or null), got {self.memory_budget!r}")

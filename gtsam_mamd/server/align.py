@@ -126,7 +126,7 @@ def fit_pair(buf: GlobalBuffer, a: int, b: int, edges: list[Edge], cfg: ServerCo
             k_a, P_a, k_b, P_b = e.i, P_ei, e.j, P_ej
         else:
             k_a, P_a, k_b, P_b = e.j, P_ej, e.i, P_ei
-        T_a, T_b = buf.keyframes[k_a].T_wc, buf.keyframes[k_b].T_wc
+        T_a, T_b = buf.pose(k_a), buf.pose(k_b)
         dst.append(sim3.act(T_a, P_a))
         src.append(sim3.act(T_b, P_b))
         depth.append(np.linalg.norm(P_a, axis=1) * float(sim3.scale(T_a)))

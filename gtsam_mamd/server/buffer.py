@@ -7,6 +7,10 @@ reason and left out, and the others are still loaded. Every keyframe is rebuilt 
 :class:`~gtsam_mamd.frontend.keyframes.Keyframe` (network-resolution frame with the prior's stored
 encoding, agent-frame pose, canonical pointmap), so the shared graph builder and the matcher work on
 it exactly as on the agent's own keyframes.
+
+The submaps are read lazily: the keyframes' dense payloads stay in the submap store and are rebuilt
+on access, through a cache bounded by ``server.memory_budget`` (:mod:`.payload_cache`); poses and
+retrieval descriptors are in memory (:meth:`GlobalBuffer.pose`, :meth:`GlobalBuffer.retrieval`).
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import os
 import re
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Iterable, Optional, Union
 
@@ -26,6 +31,7 @@ from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.prior.base import PointmapPrior
+from gtsam_mamd.server.payload_cache import KeyframeMap, PayloadCache
 from gtsam_mamd.submap.format import Manifest, SubmapData
 from gtsam_mamd.submap.limits import ReaderLimits
 from gtsam_mamd.submap.reader import read_submap
@@ -70,7 +76,7 @@ class GlobalBuffer:
     Attributes:
         agents: the loaded agents in input order; the first is the reference.
         keyframes: global id -> keyframe (its ``id`` is the global id), ``T_wc`` in its agent's own
-            world frame.
+            world frame; decoded from the store on access (:class:`~.payload_cache.KeyframeMap`).
         agent_of: global id -> index into ``agents``.
         key_of: global id -> (agent name, keyframe id).
         gid_of: (agent name, keyframe id) -> global id.
@@ -78,7 +84,7 @@ class GlobalBuffer:
     """
 
     agents: list[AgentMap] = field(default_factory=list)
-    keyframes: dict[int, Keyframe] = field(default_factory=dict)
+    keyframes: KeyframeMap = field(default_factory=KeyframeMap)
     agent_of: dict[int, int] = field(default_factory=dict)
     key_of: dict[int, KeyframeKey] = field(default_factory=dict)
     gid_of: dict[KeyframeKey, int] = field(default_factory=dict)
@@ -90,6 +96,14 @@ class GlobalBuffer:
     def agent(self, gid: int) -> AgentMap:
         """The agent that owns keyframe ``gid``."""
         return self.agents[self.agent_of[gid]]
+
+    def pose(self, gid: int) -> np.ndarray:
+        """Keyframe ``gid``'s (4, 4) camera-to-world Sim(3) in its agent's frame (no payload decoded)."""
+        return self.keyframes.pose(gid)
+
+    def retrieval(self, gid: int) -> np.ndarray:
+        """Keyframe ``gid``'s (T, d) retrieval descriptors (no payload decoded)."""
+        return self.keyframes.retrieval(gid)
 
 
 def _agent_name(data: SubmapData, url: str, taken: set[str]) -> str:
@@ -137,25 +151,21 @@ def _check_usable(data: SubmapData, url: str) -> None:
             raise SubmapError(f"{url}: encoding '{key}' has {len(arr)} entries for {K} keyframes")
 
 
-def _keyframes(data: SubmapData, name: str, prior: PointmapPrior, first_gid: int) -> list[Keyframe]:
-    """The submap's keyframes as :class:`Keyframe` objects whose ids are global ids from ``first_gid``."""
-    camera = data.manifest.camera
+def decode_keyframe(data: SubmapData, name: str, prior: PointmapPrior, r: int, gid: int) -> Keyframe:
+    """Row ``r`` of the submap as a :class:`Keyframe` with id ``gid`` (its payload read from the store)."""
     device = prior.device
-    out = []
-    for r in range(data.num_keyframes):
-        encoding = prior.encoding_from_arrays({k: v[r] for k, v in data.encodings.items()}, data.retrieval[r])
-        frame = Frame(index=int(data.frame_index[r]), timestamp=float(data.timestamp[r]), rgb=data.rgb[r],
-                      camera=camera, source=f"{name} keyframe {int(data.kf_id[r])}", encoding=encoding)
-        X = torch.as_tensor(data.points(r).astype(np.float32), device=device)  # on the rays when calibrated
-        N = max(int(data.N[r]), 1)
-        C_sum = torch.as_tensor(data.C[r].astype(np.float32), device=device) * N
-        out.append(Keyframe(first_gid + r, frame, np.asarray(data.T_wc[r], dtype=np.float64),
-                            CanonicalPointmap(X=X, C_sum=C_sum, N=N)))
-    return out
+    encoding = prior.encoding_from_arrays({k: v[r] for k, v in data.encodings.items()}, data.retrieval[r])
+    frame = Frame(index=int(data.frame_index[r]), timestamp=float(data.timestamp[r]), rgb=data.rgb[r],
+                  camera=data.manifest.camera, source=f"{name} keyframe {int(data.kf_id[r])}", encoding=encoding)
+    X = torch.as_tensor(data.points(r).astype(np.float32), device=device)  # on the rays when calibrated
+    N = max(int(data.N[r]), 1)
+    C_sum = torch.as_tensor(data.C[r].astype(np.float32), device=device) * N
+    return Keyframe(gid, frame, np.asarray(data.T_wc[r], dtype=np.float64), CanonicalPointmap(X=X, C_sum=C_sum, N=N))
 
 
 def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior, model: ResidualModel,
-                retrieval_method: str, limits: Optional[ReaderLimits] = None) -> GlobalBuffer:
+                retrieval_method: str, limits: Optional[ReaderLimits] = None,
+                cache: Optional[PayloadCache] = None) -> GlobalBuffer:
     """Read every submap into one global keyframe buffer.
 
     Args:
@@ -164,31 +174,36 @@ def load_buffer(urls: Iterable[Union[str, os.PathLike]], prior: PointmapPrior, m
         model, retrieval_method: the server's residual model and retrieval method; submaps made
             otherwise (or with another prior, or another image size than the first) are skipped.
         limits: what one (untrusted) submap may make the reader load.
+        cache: the decoded keyframes' cache, which bounds their memory (default: unbounded).
 
     Returns:
         the buffer; unusable submaps are listed in ``skipped`` with the reason, never raised.
     """
-    buf = GlobalBuffer()
+    buf = GlobalBuffer(keyframes=KeyframeMap(cache))
     taken: set[str] = set()
     for raw in urls:
         url = os.fspath(raw)
         try:
-            data = read_submap(url, limits=limits)
+            data = read_submap(url, limits=limits, lazy=True)
             size = buf.agents[0].data.manifest.camera.size if buf.agents else None
             check_compatible(data.manifest, url, prior, model, retrieval_method, size)
             _check_usable(data, url)
             name = _agent_name(data, url, taken)
-            kfs = _keyframes(data, name, prior, len(buf.keyframes))
+            first = len(buf.keyframes)
+            # the prior accepts the stored encoding (checked on the first keyframe: every row has the same arrays)
+            prior.encoding_from_arrays({k: v[0] for k, v in data.encodings.items()}, data.retrieval[0])
         except MamdError as exc:
             buf.skipped.append(Skipped(url, str(exc)))
             continue
         agent = AgentMap(name, url, len(buf.agents), data)
-        for kf, kf_id in zip(kfs, data.kf_id.tolist()):
-            buf.keyframes[kf.id] = kf
-            buf.agent_of[kf.id] = agent.index
-            buf.key_of[kf.id] = (name, int(kf_id))
-            buf.gid_of[(name, int(kf_id))] = kf.id
-            agent.gids.append(kf.id)
+        for r, kf_id in enumerate(data.kf_id.tolist()):
+            gid = first + r
+            buf.keyframes.add_lazy(gid, partial(decode_keyframe, data, name, prior, r, gid), data.T_wc[r],
+                                   data.retrieval[r])
+            buf.agent_of[gid] = agent.index
+            buf.key_of[gid] = (name, int(kf_id))
+            buf.gid_of[(name, int(kf_id))] = gid
+            agent.gids.append(gid)
         buf.agents.append(agent)
         taken.add(name)
     return buf

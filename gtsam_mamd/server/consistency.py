@@ -64,7 +64,7 @@ class _EdgePoints:
 def _edge_points(buf: GlobalBuffer, e: Edge, cfg: ServerConfig) -> _EdgePoints:
     P_i, P_j = matched_points(e, buf.keyframes[e.i], buf.keyframes[e.j], cfg.align_points)
     ai, aj = buf.agent_of[e.i], buf.agent_of[e.j]
-    T_i, T_j = buf.keyframes[e.i].T_wc, buf.keyframes[e.j].T_wc
+    T_i, T_j = buf.pose(e.i), buf.pose(e.j)
     W_i, W_j = sim3.act(T_i, P_i), sim3.act(T_j, P_j)
     d_i = np.linalg.norm(P_i, axis=1) * float(sim3.scale(T_i))
     d_j = np.linalg.norm(P_j, axis=1) * float(sim3.scale(T_j))

@@ -52,6 +52,7 @@ from gtsam_mamd.server.consistency import consistent_alignment
 from gtsam_mamd.server.format import (COMPONENT_PREFIX, KEYFRAME_SCALES, REPORT, TRANSFORMS, component_map,
                                       keyframes_file, trajectory_file)
 from gtsam_mamd.server.loops import PairCache, Verified, build_index, propose, verify
+from gtsam_mamd.server.payload_cache import PayloadCache, budget_bytes
 from gtsam_mamd.server.robust import RobustResult, robust_optimize
 from gtsam_mamd.submap.format import sha256
 from gtsam_mamd.submap.limits import ReaderLimits
@@ -162,14 +163,13 @@ def _map_points(buf: GlobalBuffer, poses: dict[int, np.ndarray], agents: Sequenc
     xyz, rgb, who = [], [], []
     stride = max(1, int(cfg.server.map_stride))
     for a in agents:
-        agent = buf.agents[a]
-        data = agent.data
-        for r, gid in enumerate(agent.gids):
-            X = data.points(r)[::stride, ::stride]
-            C = data.C[r][::stride, ::stride].astype(np.float32)
+        for gid in buf.agents[a].gids:
+            kf = buf.keyframes[gid]  # through the payload cache
+            X = kf.pointmap.X[::stride, ::stride].double().cpu().numpy()
+            C = kf.pointmap.C_mean[::stride, ::stride].cpu().numpy()
             keep = (C > cfg.server.map_conf) & np.isfinite(X).all(-1)
             xyz.append(sim3.act(poses[gid], X[keep]))
-            colours = data.rgb[r][::stride, ::stride][keep]
+            colours = np.asarray(kf.frame.rgb)[::stride, ::stride][keep]
             if cfg.server.color_by_agent:
                 colours = np.broadcast_to(agent_colour(a), colours.shape)
             rgb.append(colours)
@@ -225,7 +225,7 @@ def initial_poses(buf: GlobalBuffer, alignment: Alignment, warm: Optional[Mappin
     warm = warm or {}
     for agent in buf.agents:
         T_a = alignment.transforms[agent.index]
-        aligned = {g: T_a @ buf.keyframes[g].T_wc for g in agent.gids}
+        aligned = {g: T_a @ buf.pose(g) for g in agent.gids}
         known = [g for g in agent.gids if buf.key_of[g] in warm]
         if not known:
             out.update(aligned)
@@ -247,7 +247,7 @@ def initial_poses(buf: GlobalBuffer, alignment: Alignment, warm: Optional[Mappin
             elif prev is None:
                 out[g] = aligned[g]
             else:
-                out[g] = out[prev] @ sim3.relative(buf.keyframes[prev].T_wc, buf.keyframes[g].T_wc)
+                out[g] = out[prev] @ sim3.relative(buf.pose(prev), buf.pose(g))
             prev = g
     return out
 
@@ -281,8 +281,9 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
     model = ResidualModel.resolve(cfg, prior)
     with timer.stage("read"):
         setup = choose(prior, cfg.retrieval.method, cfg.server.min_score, encodes=False)
+        payloads = PayloadCache(budget_bytes(cfg.server.memory_budget))
         buf = load_buffer(submap_urls, prior, model, setup.method,
-                          ReaderLimits(cfg.server.max_submap_keyframes, cfg.server.max_payload_bytes))
+                          ReaderLimits(cfg.server.max_submap_keyframes, cfg.server.max_payload_bytes), payloads)
     if not buf.agents:
         reasons = "; ".join(f"{s.url}: {s.reason}" for s in buf.skipped) or "no submap given"
         raise SubmapError(f"nothing to fuse: {reasons}")
@@ -355,6 +356,7 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
                       "median_consistency": float(np.median(list(robust.consistency.values())))
                       if robust.consistency else None},
         "cache": {"decoded": cache.decoded - decoded0, "hits": cache.hits - hits0},
+        "payload_cache": payloads.stats(),
         "timings": timer.as_dict(),
         "outputs": outputs,
     }
@@ -407,7 +409,7 @@ def _transforms(buf: GlobalBuffer, alignment: Alignment, poses: dict[int, np.nda
     """
     agents = {}
     for a in buf.agents:
-        local = np.array([buf.keyframes[g].T_wc[:3, 3] for g in a.gids])
+        local = np.array([buf.pose(g)[:3, 3] for g in a.gids])
         fused = np.array([poses[g][:3, 3] for g in a.gids])
         T0 = alignment.transforms[a.index]
         T_fused = _fit_or(local, fused, T0, with_scale)

@@ -135,14 +135,14 @@ def build_index(buf: GlobalBuffer, cfg: RetrievalIndexConfig, setup: Optional[Re
         cfg: the fallback index's parameters.
         setup: the retrieval method (default: the fallback).
     """
-    dims = {buf.agent(g).data.retrieval[0].shape[1] for g in buf.keyframes}
+    dims = {buf.retrieval(g).shape[1] for g in buf.keyframes}
     if len(dims) != 1:
         raise ConfigError(f"the submaps' retrieval descriptors differ in dimension ({sorted(dims)}); "
                           "fuse only submaps made with one prior")
     dim = dims.pop()
     index = KeyframeIndex(dim, **asdict(cfg)) if setup is None else setup.new_index(dim, cfg)
-    for gid, kf in buf.keyframes.items():
-        index.add(gid, buf.agent_of[gid], kf.frame.encoding.retrieval)
+    for gid in buf.keyframes:
+        index.add(gid, buf.agent_of[gid], buf.retrieval(gid))
     return index
 
 
@@ -179,7 +179,7 @@ def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Keyfr
     others = {a.index: [b.index for b in buf.agents if b.index != a.index] for a in buf.agents}
     for agent in buf.agents:
         for row, gid in enumerate(agent.gids):
-            desc = buf.keyframes[gid].frame.encoding.retrieval
+            desc = buf.retrieval(gid)
             lo, hi = max(0, row - cfg.intra_exclude), row + cfg.intra_exclude + 1
             near = [(agent.index, g) for g in agent.gids[lo:hi]]
             queries = [(cfg.k_intra, [agent.index], near), (cfg.k_inter, others[agent.index], [])]
@@ -218,7 +218,7 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
             edges[c.key] = hit
     guesses = None
     if prior.capabilities.needs_pose_guess:
-        guesses = [sim3.relative(buf.keyframes[c.i].T_wc, buf.keyframes[c.j].T_wc) if c.kind == EdgeKind.SEQUENTIAL
+        guesses = [sim3.relative(buf.pose(c.i), buf.pose(c.j)) if c.kind == EdgeKind.SEQUENTIAL
                    else None for c in todo]
     batch = max(1, cfg.server.batch)
     workers = edge_workers(cfg.server, len(todo), prior)

@@ -22,7 +22,7 @@ import io
 import re
 import zipfile
 from dataclasses import dataclass
-from typing import Callable, Mapping, Optional
+from typing import BinaryIO, Callable, Mapping, Optional
 
 import numpy as np
 
@@ -58,8 +58,8 @@ def check_name(where: str, rel: object) -> str:
     return rel
 
 
-def _header(z: zipfile.ZipFile, info: zipfile.ZipInfo) -> tuple[tuple[int, ...], np.dtype, int]:
-    """(shape, dtype, header bytes) of one ``.npy`` member, reading only its header."""
+def _header(z: zipfile.ZipFile, info: zipfile.ZipInfo) -> tuple[tuple[int, ...], np.dtype, int, bool]:
+    """(shape, dtype, header bytes, Fortran order) of one ``.npy`` member, reading only its header."""
     with z.open(info) as f:
         version = np.lib.format.read_magic(f)
         if version == (1, 0):
@@ -68,65 +68,87 @@ def _header(z: zipfile.ZipFile, info: zipfile.ZipInfo) -> tuple[tuple[int, ...],
             shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
         else:
             raise ValueError(f"npy format version {version}")
-        return tuple(int(n) for n in shape), dtype, f.tell()
+        return tuple(int(n) for n in shape), dtype, f.tell(), bool(fortran)
 
 
-def load_npz_checked(blob: bytes, where: str, limits: ReaderLimits,
-                     expected: Callable[[dict], Mapping[str, tuple[tuple[int, ...], Optional[str]]]] = lambda h: {}
-                     ) -> dict[str, np.ndarray]:
-    """Arrays of an ``.npz`` payload after checking every member before decompressing it.
+def check_members(z: zipfile.ZipFile, where: str, limits: ReaderLimits,
+                  expected: Callable[[dict], Mapping[str, tuple[tuple[int, ...], Optional[str]]]] = lambda h: {}
+                  ) -> dict[str, tuple[tuple[int, ...], np.dtype, zipfile.ZipInfo, int, bool]]:
+    """Every member of an open ``.npz`` archive checked from its zip entry and npy header alone.
 
     Args:
-        blob: the file's bytes.
+        z: the open archive.
         where: the submap and file, for messages.
         limits: the per-payload byte cap.
         expected: given the headers (name -> (shape, dtype)), member name -> (shape, dtype string or
             None for any) it must have; other members may have any shape.
 
+    Returns:
+        member name -> (shape, dtype, zip entry, npy header bytes, Fortran order).
+
     Raises:
-        SubmapError: not a zip of ``.npy`` members, an object or otherwise odd dtype, a header that
-            does not match the member's size, a size over the cap, or a shape or dtype not as expected.
+        SubmapError: an object or otherwise odd dtype, a header that does not match the member's
+            size, a size over the cap, or a shape or dtype not as expected.
     """
     cap = int(limits.max_payload_bytes)
-    try:
-        z = zipfile.ZipFile(io.BytesIO(blob))
-        infos = z.infolist()
-    except (zipfile.BadZipFile, ValueError) as exc:
-        raise SubmapError(f"{where}: not an npz archive ({exc})") from None
+    infos = z.infolist()
     total = sum(i.file_size for i in infos)
     if total > cap:
         raise SubmapError(f"{where}: members would decompress to {total} bytes, over the limit of {cap} "
                           "(server.max_payload_bytes)")
-    with z:
-        headers = {}
-        for info in infos:
-            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
-            try:
-                shape, dtype, header = _header(z, info)
-            except Exception as exc:  # noqa: BLE001 -- any malformed header is the submap's fault
-                raise SubmapError(f"{where}: member '{name}' has no valid npy header ({exc})") from None
-            if dtype.kind not in _KINDS or dtype.hasobject or dtype.fields is not None:
-                raise SubmapError(f"{where}: array '{name}' has unsupported dtype {dtype}")
-            n = int(np.prod(shape, dtype=object)) * dtype.itemsize
-            if n > cap or header + n != info.file_size:
-                raise SubmapError(f"{where}: array '{name}' header claims shape {shape} of {dtype} ({n} bytes), "
-                                  f"but the member holds {info.file_size - header} bytes (limit {cap})")
-            headers[name] = (shape, dtype, info)
-        for name, (want_shape, want_dtype) in expected({k: v[:2] for k, v in headers.items()}).items():
-            if name not in headers:
-                continue
-            shape, dtype, _ = headers[name]
-            if shape != tuple(want_shape) or (want_dtype is not None and dtype != np.dtype(want_dtype)):
-                raise SubmapError(f"{where}: array '{name}' is {dtype}{list(shape)}, expected "
-                                  f"{want_dtype or dtype}{list(want_shape)}")
-        out = {}
-        for name, (_, _, info) in headers.items():
-            try:
-                with z.open(info) as f:
-                    out[name] = np.lib.format.read_array(f, allow_pickle=False)
-            except Exception as exc:  # noqa: BLE001
-                raise SubmapError(f"{where}: array '{name}' does not decode ({exc})") from None
-    return out
+    headers = {}
+    for info in infos:
+        name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+        try:
+            shape, dtype, header, fortran = _header(z, info)
+        except Exception as exc:  # noqa: BLE001 -- any malformed header is the submap's fault
+            raise SubmapError(f"{where}: member '{name}' has no valid npy header ({exc})") from None
+        if dtype.kind not in _KINDS or dtype.hasobject or dtype.fields is not None:
+            raise SubmapError(f"{where}: array '{name}' has unsupported dtype {dtype}")
+        n = int(np.prod(shape, dtype=object)) * dtype.itemsize
+        if n > cap or header + n != info.file_size:
+            raise SubmapError(f"{where}: array '{name}' header claims shape {shape} of {dtype} ({n} bytes), "
+                              f"but the member holds {info.file_size - header} bytes (limit {cap})")
+        headers[name] = (shape, dtype, info, header, fortran)
+    for name, (want_shape, want_dtype) in expected({k: v[:2] for k, v in headers.items()}).items():
+        if name not in headers:
+            continue
+        shape, dtype = headers[name][:2]
+        if shape != tuple(want_shape) or (want_dtype is not None and dtype != np.dtype(want_dtype)):
+            raise SubmapError(f"{where}: array '{name}' is {dtype}{list(shape)}, expected "
+                              f"{want_dtype or dtype}{list(want_shape)}")
+    return headers
+
+
+def read_member(z: zipfile.ZipFile, info: zipfile.ZipInfo, name: str, where: str) -> np.ndarray:
+    """One checked member's whole array."""
+    try:
+        with z.open(info) as f:
+            return np.lib.format.read_array(f, allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001
+        raise SubmapError(f"{where}: array '{name}' does not decode ({exc})") from None
+
+
+def open_npz(file: BinaryIO, where: str) -> zipfile.ZipFile:
+    """The archive in ``file`` (bytes in memory or an open, seekable file), or SubmapError."""
+    try:
+        return zipfile.ZipFile(file)
+    except (zipfile.BadZipFile, ValueError, OSError) as exc:
+        raise SubmapError(f"{where}: not an npz archive ({exc})") from None
+
+
+def load_npz_checked(blob: bytes, where: str, limits: ReaderLimits,
+                     expected: Callable[[dict], Mapping[str, tuple[tuple[int, ...], Optional[str]]]] = lambda h: {}
+                     ) -> dict[str, np.ndarray]:
+    """Arrays of an ``.npz`` payload after checking every member before decompressing it
+    (:func:`check_members`).
+
+    Raises:
+        SubmapError: not a zip of ``.npy`` members, or a member :func:`check_members` refuses.
+    """
+    with open_npz(io.BytesIO(blob), where) as z:
+        headers = check_members(z, where, limits, expected)
+        return {name: read_member(z, h[2], name, where) for name, h in headers.items()}
 
 
 def keyframe_shapes(K: int, H: int, W: int) -> dict[str, tuple[tuple[int, ...], Optional[str]]]:

@@ -6,6 +6,7 @@ Submaps are untrusted input: file names, sizes, array headers and poses are chec
 
 from __future__ import annotations
 
+import hashlib
 import json
 import tempfile
 from pathlib import Path
@@ -15,10 +16,16 @@ import numpy as np
 
 from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.submap.format import MANIFEST, Manifest, SubmapData, sha256
-from gtsam_mamd.submap.limits import ReaderLimits, check_name, frame_shapes, keyframe_shapes, load_npz_checked
+from gtsam_mamd.submap.limits import (ReaderLimits, check_members, check_name, frame_shapes, keyframe_shapes,
+                                      load_npz_checked, open_npz, read_member)
+from gtsam_mamd.submap.rows import PayloadFile, PayloadRows
 from gtsam_mamd.submap.store import Store
 from retrieval import AsmkIndex, IndexFileError, KeyframeIndex, load_index
 
+#: Members read per keyframe, on demand, when a submap is read with ``lazy``: the dense ones.
+_LAZY_KEYFRAME_KEYS = ("X", "C", "rgb")
+#: Bytes per read while a payload file's checksum is streamed.
+_CHUNK = 1 << 20
 _KEYFRAME_KEYS = ("kf_id", "frame_index", "timestamp", "T_wc", "X", "C", "N", "rgb")
 _FRAME_KEYS = ("frame_index", "timestamp", "kf", "T_kf", "status")
 
@@ -43,7 +50,8 @@ def read_manifest(url: Union[str, Path]) -> Manifest:
     return manifest
 
 
-def _checked(store: Store, manifest: Manifest, rel: str, limits: ReaderLimits) -> bytes:
+def _listed(store: Store, manifest: Manifest, rel: str, limits: ReaderLimits) -> int:
+    """The listed byte size of payload file ``rel``, checked against the limits and the store."""
     entry = manifest.files.get(rel)
     if entry is None:
         raise SubmapError(f"{store.url}: {rel} is not listed in {MANIFEST}")
@@ -55,12 +63,40 @@ def _checked(store: Store, manifest: Manifest, rel: str, limits: ReaderLimits) -
                           f"{limits.max_payload_bytes} (server.max_payload_bytes)")
     if not store.exists(rel):
         raise SubmapError(f"{store.url}: {rel} is missing")
-    blob = store.read_bytes(rel, max_bytes=size)
-    if len(blob) < size:
-        raise SubmapError(f"{store.url}: {rel} is truncated ({len(blob)} of {size} bytes)")
-    if len(blob) != size or sha256(blob) != entry.sha256:
+    return size
+
+
+def _check_sum(store: Store, manifest: Manifest, rel: str, got: int, size: int, digest: str) -> None:
+    if got < size:
+        raise SubmapError(f"{store.url}: {rel} is truncated ({got} of {size} bytes)")
+    if got != size or digest != manifest.files[rel].sha256:
         raise SubmapError(f"{store.url}: {rel} is corrupted (checksum mismatch)")
+
+
+def _checked(store: Store, manifest: Manifest, rel: str, limits: ReaderLimits) -> bytes:
+    size = _listed(store, manifest, rel, limits)
+    blob = store.read_bytes(rel, max_bytes=size)
+    _check_sum(store, manifest, rel, len(blob), size, sha256(blob))
     return blob
+
+
+def _checked_file(store: Store, manifest: Manifest, rel: str, limits: ReaderLimits) -> PayloadFile:
+    """Payload file ``rel`` opened for per-keyframe reads, its checksum verified by streaming it once."""
+    size = _listed(store, manifest, rel, limits)
+    source = PayloadFile(store, rel)
+    f = source.handle()
+    try:
+        h, got = hashlib.sha256(), 0
+        while got <= size:
+            chunk = f.read(min(_CHUNK, size + 1 - got))
+            if not chunk:
+                break
+            h.update(chunk)
+            got += len(chunk)
+    finally:
+        source.release(f)
+    _check_sum(store, manifest, rel, got, size, h.hexdigest())
+    return source
 
 
 def verify_submap(url: Union[str, Path], limits: Optional[ReaderLimits] = None) -> Manifest:
@@ -72,11 +108,15 @@ def verify_submap(url: Union[str, Path], limits: Optional[ReaderLimits] = None) 
     return manifest
 
 
-def read_submap(url: Union[str, Path], load_index: bool = False, limits: Optional[ReaderLimits] = None) -> SubmapData:
+def read_submap(url: Union[str, Path], load_index: bool = False, limits: Optional[ReaderLimits] = None,
+                lazy: bool = False) -> SubmapData:
     """Load a submap, verifying the checksum of every payload file it reads.
 
     Args:
         url: submap folder (path or fsspec URL).
+        lazy: leave the dense per-keyframe arrays (``X``, ``C``, ``rgb`` and every encoding) in the
+            store: they are :class:`~gtsam_mamd.submap.rows.PayloadRows`, read one keyframe at a time
+            on access (the files' checksums are still verified here, by streaming them once).
         load_index: also load the agent's saved retrieval index (the fallback's; an ASMK index needs its
             codebook, see ``retrieval.load_index``, and is refused here).
         limits: keyframes per submap and bytes per payload file (default :class:`ReaderLimits`).
@@ -116,8 +156,28 @@ def read_submap(url: Union[str, Path], load_index: bool = False, limits: Optiona
         rel = f"{payload}/{name}"
         return load_npz_checked(_checked(store, manifest, rel, limits), f"{store.url}: {name}", limits, expected)
 
-    kfs = npz("keyframes.npz", keyframe_expectations)
-    enc = npz("encodings.npz")
+    def npz_rows(name: str, dense, expected=lambda h: {}) -> dict:
+        source = _checked_file(store, manifest, f"{payload}/{name}", limits)
+        where = f"{store.url}: {name}"
+        f = source.handle()
+        try:
+            with open_npz(f, where) as z:
+                out: dict = {}
+                for key, (shape, dtype, info, header, fortran) in check_members(z, where, limits, expected).items():
+                    if dense(key) and not fortran and len(shape) >= 1:
+                        out[key] = PayloadRows(source, info, header, shape, dtype)
+                    else:
+                        out[key] = read_member(z, info, key, where)
+                return out
+        finally:
+            source.release(f)
+
+    if lazy:
+        kfs = npz_rows("keyframes.npz", lambda k: k in _LAZY_KEYFRAME_KEYS, keyframe_expectations)
+        enc = npz_rows("encodings.npz", lambda k: k.startswith("enc_"))
+    else:
+        kfs = npz("keyframes.npz", keyframe_expectations)
+        enc = npz("encodings.npz")
     frames = npz("frames.npz", frame_expectations)
     try:
         edges = json.loads(_checked(store, manifest, f"{payload}/edges.json", limits))
@@ -164,8 +224,11 @@ def _encodings(store: Store, enc: dict, K: int) -> dict:
         offsets = enc.get(f"encoff_{name}")
         if offsets is None:
             out[name] = value
-        elif len(offsets) != K + 1 or int(offsets[-1]) != len(value):
+        elif (len(offsets) != K + 1 or int(offsets[-1]) != len(value) or int(offsets[0]) != 0
+              or (np.diff(offsets) < 0).any()):
             raise SubmapError(f"{store.url}: encodings.npz: offsets of '{name}' do not match {K} keyframes")
+        elif isinstance(value, PayloadRows):
+            out[name] = PayloadRows(value.source, value.info, value.header, value.shape, value.dtype, offsets)
         else:
             out[name] = [value[offsets[k]:offsets[k + 1]] for k in range(K)]
     return out

@@ -51,7 +51,9 @@ def _payload(data: SubmapData) -> dict[str, bytes]:
         enc["retrieval"] = (np.concatenate(data.retrieval).astype(np.float16) if data.retrieval
                             else np.zeros((0, 1), np.float16))
     enc["retrieval_offsets"] = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-    files = {"keyframes.npz": npz_bytes(data.keyframe_arrays()), "encodings.npz": npz_bytes(enc),
+    # the dense arrays uncompressed: the server reads one keyframe's rows by offset (submap/rows.py)
+    files = {"keyframes.npz": npz_bytes(data.keyframe_arrays(), compress=False),
+             "encodings.npz": npz_bytes(enc, compress=False),
              "frames.npz": npz_bytes(data.frames), "edges.json": json.dumps(data.edges).encode()}
     if data.retrieval_index is not None:
         with tempfile.TemporaryDirectory() as tmp:

@@ -14,8 +14,9 @@ keyframes each, made straight from the scene's ground truth as bench/fuse.py mak
 64x48 images, one robust round of 10 LM iterations, so that the server is what runs), fused at
 ``--steps`` sizes up to N (the first agents of the fleet), each size twice, unbounded and with
 ``--budget`` MB, each fusion in a process of its own from a cold pair cache. For each: wall time,
-peak resident memory, the payload cache's peak bytes and decodes, and the matched pairs' bytes
-(the other state that grows with the keyframes). ``--quick``: 4 agents, 48 keyframes.
+the fusion's peak resident memory (sampled every 50 ms) and its growth over the process before it
+fused, the payload cache's peak bytes and decodes, and the matched pairs' bytes (the other state
+that grows with the keyframes, not under the budget). ``--quick``: 4 agents, 48 keyframes.
 
     python bench/scale.py --keyframes 5000 [--agents 16] [--budget 64] [--steps 3] [--quick]
 """
@@ -24,10 +25,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -48,8 +51,39 @@ MEMORY_OVERRIDES = ("dataset.img_size=64", "local_opt.pixel_stride=2", "server.k
 MB = 1e6
 
 
+def resident_mb() -> float:
+    """This process's resident memory now, MB (Linux ``/proc/self/statm``)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / MB
+
+
+class ResidentPeak:
+    """The largest resident memory sampled every ``period`` seconds while the ``with`` block runs."""
+
+    def __init__(self, period: float = 0.05):
+        self.period, self.peak = period, 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+
+    def _sample(self) -> None:
+        while not self._stop.is_set():
+            self.peak = max(self.peak, resident_mb())
+            self._stop.wait(self.period)
+
+    def __enter__(self) -> "ResidentPeak":
+        self.peak = resident_mb()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, resident_mb())
+
+
 def fuse_child(out: str, urls: list[str], overrides: tuple[str, ...] = OVERRIDES) -> dict:
-    """The server's fusion in this (child) process; returns its figures."""
+    """The server's fusion in this (child) process; returns its figures (resident memory: before the
+    fusion, its sampled peak, and the process's high-water mark, imports included)."""
     import torch
 
     from gtsam_mamd.config import load_config
@@ -58,14 +92,18 @@ def fuse_child(out: str, urls: list[str], overrides: tuple[str, ...] = OVERRIDES
     from gtsam_mamd.server.loops import PairCache
 
     torch.set_num_threads(1)
+    prior, cfg = make_prior("simulated", device="cpu"), load_config(overrides=overrides)
+    before = resident_mb()
     t0 = time.perf_counter()
     pairs = PairCache()
-    res = fuse(urls, out, make_prior("simulated", device="cpu"), load_config(overrides=overrides), cache=pairs)
+    with ResidentPeak() as rss:
+        res = fuse(urls, out, prior, cfg, cache=pairs)
     c = res.report["counts"]
     return {"fuse_s": time.perf_counter() - t0, "timings": res.report["timings"], "keyframes": c["keyframes"],
             "graph_edges": c["graph_edges"], "candidates": c["candidates"],
             "components": len(res.report["components"]),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
+            "rss_before_mb": before, "rss_fusion_peak_mb": rss.peak,
             "payload_cache": res.report["payload_cache"], "pair_cache_mb": pairs.nbytes / MB}
 
 
@@ -106,12 +144,13 @@ def memory_run(total: int, agents: int, budget_mb: float, steps: int, tmp: Path)
         for label, extra in (("unbounded", ()), ("budget", (f"server.memory_budget={budget_mb}",))):
             r = child(tmp / f"fused{n}_{label}", urls[:n], MEMORY_OVERRIDES + extra)
             row["keyframes"] = r["keyframes"]
-            row[label] = {"fuse_s": r["fuse_s"], "peak_rss_mb": r["peak_rss_mb"], "edges_s": r["timings"]["edges"],
+            row[label] = {"fuse_s": r["fuse_s"], "rss_mb": r["rss_fusion_peak_mb"],
+                          "rss_growth_mb": r["rss_fusion_peak_mb"] - r["rss_before_mb"], "edges_s": r["timings"]["edges"],
                           "graph_s": r["timings"]["graph"], "graph_edges": r["graph_edges"],
                           "payload_peak_mb": r["payload_cache"]["peak_bytes"] / MB,
                           "decoded": r["payload_cache"]["decoded"], "max_decodes": r["payload_cache"]["max_decodes"],
                           "pair_cache_mb": r["pair_cache_mb"]}
-            print(f"  {row['keyframes']} keyframes, {label}: {r['fuse_s']:.0f} s, {r['peak_rss_mb']:.0f} MB",
+            print(f"  {row['keyframes']} keyframes, {label}: {r['fuse_s']:.0f} s, {r['rss_fusion_peak_mb']:.0f} MB",
                   file=sys.stderr)
         rows.append(row)
     return {"agents": agents, "keyframes_per_agent": per_agent, "budget_mb": budget_mb, "make_s": make_s,
@@ -122,55 +161,35 @@ def print_memory(run: dict) -> dict:
     """The memory run's table; returns its headline figures."""
     print(f"\n{run['agents']} agents x {run['keyframes_per_agent']} keyframes at {MEMORY_SIZE[0]}x{MEMORY_SIZE[1]}, "
           f"simulated prior, submaps from ground truth (made in {run['make_s']:.0f} s); budget {run['budget_mb']} MB")
-    print(f"{'KF':>5} {'edges':>6} | {'fuse s':>7} {'RSS MB':>7} {'payload MB':>10} {'pairs MB':>8} | "
-          f"{'fuse s':>7} {'RSS MB':>7} {'payload MB':>10} {'decodes':>8} {'max/KF':>6} | {'RSS ratio':>9}")
-    print(f"{'':>12} | {'unbounded':^36} | {'with the budget':^44} |")
+    print("RSS: the fusion's sampled peak resident memory (+ its growth over the process before fusing); payload:"
+          " the payload cache's peak; pairs: the matched pairs held (not under the budget)")
+    print(f"{'KF':>5} {'edges':>6} {'pairs MB':>8} | {'fuse s':>7} {'RSS MB':>12} {'payload MB':>10} | "
+          f"{'fuse s':>7} {'RSS MB':>12} {'payload MB':>10} {'decodes':>8} {'max/KF':>6}")
+    print(f"{'':>21} | {'unbounded':^32} | {'with the budget':^48}")
     for r in run["rows"]:
         u, b = r["unbounded"], r["budget"]
-        print(f"{r['keyframes']:>5} {u['graph_edges']:>6} | {u['fuse_s']:>7.1f} {u['peak_rss_mb']:>7.0f} "
-              f"{u['payload_peak_mb']:>10.1f} {u['pair_cache_mb']:>8.1f} | {b['fuse_s']:>7.1f} {b['peak_rss_mb']:>7.0f} "
-              f"{b['payload_peak_mb']:>10.1f} {b['decoded']:>8} {b['max_decodes']:>6} | "
-              f"{b['peak_rss_mb'] / u['peak_rss_mb']:>9.2f}")
+        print(f"{r['keyframes']:>5} {u['graph_edges']:>6} {u['pair_cache_mb']:>8.1f} | {u['fuse_s']:>7.1f} "
+              f"{u['rss_mb']:>6.0f} (+{u['rss_growth_mb']:>3.0f}) {u['payload_peak_mb']:>10.1f} | {b['fuse_s']:>7.1f} "
+              f"{b['rss_mb']:>6.0f} (+{b['rss_growth_mb']:>3.0f}) {b['payload_peak_mb']:>10.1f} {b['decoded']:>8} "
+              f"{b['max_decodes']:>6}")
     kf = [r["keyframes"] for r in run["rows"]]
     last = run["rows"][-1]
-    head = {"keyframes": kf, "budget_mb": run["budget_mb"],
-            "rss_mb_unbounded": [round(r["unbounded"]["peak_rss_mb"]) for r in run["rows"]],
-            "rss_mb_budget": [round(r["budget"]["peak_rss_mb"]) for r in run["rows"]],
-            "payload_mb_unbounded": [round(r["unbounded"]["payload_peak_mb"], 1) for r in run["rows"]],
-            "payload_mb_budget": [round(r["budget"]["payload_peak_mb"], 1) for r in run["rows"]],
-            "fuse_s_unbounded": [round(r["unbounded"]["fuse_s"], 1) for r in run["rows"]],
-            "fuse_s_budget": [round(r["budget"]["fuse_s"], 1) for r in run["rows"]],
-            "time_ratio_budget": round(last["budget"]["fuse_s"] / last["unbounded"]["fuse_s"], 2)}
+    head: dict = {"keyframes": kf, "budget_mb": run["budget_mb"]}
+    for label in ("unbounded", "budget"):
+        rows = [r[label] for r in run["rows"]]
+        head[label] = {"rss_mb": [round(x["rss_mb"]) for x in rows], "rss_growth_mb": [round(x["rss_growth_mb"]) for x in rows],
+                       "payload_mb": [round(x["payload_peak_mb"], 1) for x in rows],
+                       "fuse_s": [round(x["fuse_s"], 1) for x in rows]}
+        if len(kf) > 1:
+            head[label]["rss_mb_per_1000_kf"] = round(1000 * float(np.polyfit(kf, [x["rss_mb"] for x in rows], 1)[0]), 1)
+            head[label]["fuse_s_growth"] = round(slope(kf, [x["fuse_s"] for x in rows]), 2)
+    head["pair_cache_mb"] = [round(r["unbounded"]["pair_cache_mb"], 1) for r in run["rows"]]
+    head["time_ratio_budget"] = round(last["budget"]["fuse_s"] / last["unbounded"]["fuse_s"], 2)
     if len(kf) > 1:
-        for label in ("unbounded", "budget"):
-            rss = [r[label]["peak_rss_mb"] for r in run["rows"]]
-            head[f"rss_mb_per_1000_kf_{label}"] = round(1000 * float(np.polyfit(kf, rss, 1)[0]), 1)
-            head[f"fuse_s_growth_{label}"] = round(slope(kf, [r[label]["fuse_s"] for r in run["rows"]]), 2)
-        print("growth per 1000 keyframes: RSS unbounded {rss_mb_per_1000_kf_unbounded} MB, with the budget "
-              "{rss_mb_per_1000_kf_budget} MB; fusion time exponent unbounded {fuse_s_growth_unbounded}, "
-              "with the budget {fuse_s_growth_budget}".format(**head))
+        print("growth per 1000 keyframes: RSS unbounded {} MB, with the budget {} MB; fusion time exponent unbounded "
+              "{}, with the budget {}".format(head["unbounded"]["rss_mb_per_1000_kf"], head["budget"]["rss_mb_per_1000_kf"],
+                                               head["unbounded"]["fuse_s_growth"], head["budget"]["fuse_s_growth"]))
     return head
-
-
-def one_fleet(n: int, frames: int, tmp: Path) -> dict:
-    from gtsam_mamd.config import prior_overrides
-    from gtsam_mamd.data.synth import generate_scene
-    from gtsam_mamd.pipeline.jobs import RunOptions
-    from gtsam_mamd.pipeline.local import run_local
-    from gtsam_mamd.pipeline.run import agent_jobs
-
-    scene = generate_scene(tmp / "SynthMultiagent", scene=f"scale{n}", agents=n, frames=frames, size=SIZE, seed=0)
-    seqs = [str(scene / f"scale{n}_part{k}") for k in range(1, n + 1)]
-    jobs = agent_jobs(seqs, str(tmp / f"run{n}"), RunOptions(overrides=OVERRIDES + prior_overrides("simulated")),
-                      fmt="replica_multiagent")
-    t0 = time.perf_counter()
-    outcomes = run_local(jobs)
-    agents_s = time.perf_counter() - t0
-    failed = [o.error for o in outcomes if not o.ok]
-    if failed:
-        sys.exit(f"{n} agents: {len(failed)} failed: {failed[0]}")
-    fused = child(tmp / f"run{n}" / "fused", [j.out for j in jobs], OVERRIDES)
-    return {"agents": n, "agents_s": agents_s, "run_s": agents_s + fused["fuse_s"], **fused}
 
 
 def slope(x: list[float], y: list[float]) -> float:

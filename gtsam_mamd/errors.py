@@ -19,3 +19,7 @@ class CheckpointError(MamdError):
 
 class SubmapError(MamdError):
     """A submap directory that is missing, incomplete, of another format version or corrupted."""
+
+
+class PayloadGoneError(SubmapError):
+    """A submap payload that was removed while it was being read (its agent published a newer one)."""

@@ -7,7 +7,9 @@ decoding depends only on the keyframes' encodings, which never change once publi
 residuals are re-evaluated on the current canonical pointmaps) and starts the global solve from
 the previous round's poses, so a round costs the new keyframes' edges and a warm-started solve.
 The watch ends once every submap is complete (its manifest says ``complete``) and fused, or at
-the timeout.
+the timeout. A round that finds a payload gone (on an object store, an agent that republished while
+the round read its keyframes, :class:`~gtsam_mamd.errors.PayloadGoneError`) is run again at the
+next poll.
 
 With a :class:`~gtsam_mamd.server.pair_store.PersistentPairCache` (the CLI's default, in
 ``<out>/pair_cache/``), a watcher killed at any point and started again resumes: the pairs decoded
@@ -26,7 +28,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from gtsam_mamd.config import Config
-from gtsam_mamd.errors import SubmapError
+from gtsam_mamd.errors import PayloadGoneError, SubmapError
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.server.fuse import FuseResult, fuse, read_published
 from gtsam_mamd.server.loops import PairCache
@@ -102,7 +104,13 @@ def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shar
             t0 = time.perf_counter()
             decoded0, hits0 = cache.decoded, cache.hits
             published = [u for u in urls if states[u] is not None]
-            result = fuse(published, out, prior, cfg, shared_origin=shared_origin, cache=cache, initial=warm)
+            try:
+                result = fuse(published, out, prior, cfg, shared_origin=shared_origin, cache=cache, initial=warm)
+            except PayloadGoneError:  # a payload replaced while the round read it: again at the next poll
+                if timeout_s is not None and time.monotonic() - t_start > timeout_s:
+                    return rounds
+                sleep(poll_s)
+                continue
             warm = {result.buffer.key_of[g]: np.asarray(T) for g, T in result.poses.items()}
             seen.update({u: states[u] for u in changed})
             if persistent:

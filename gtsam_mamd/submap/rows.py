@@ -10,7 +10,8 @@ them), a seek to ``row * row bytes`` past the member's start and one read; for a
 :class:`PayloadFile` is the open payload file the rows read from. On a local store it keeps one
 file handle open for as long as the submap is in use, so a payload folder that its agent replaces
 (and deletes) while the server is reading stays readable; on other stores every read opens the file,
-and a payload gone meanwhile is a :class:`~gtsam_mamd.errors.SubmapError` naming it.
+and a payload gone meanwhile is a :class:`~gtsam_mamd.errors.PayloadGoneError` naming it (``fuse --watch``
+then fuses again at its next poll).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from typing import BinaryIO, Iterator, Optional, Sequence
 
 import numpy as np
 
-from gtsam_mamd.errors import SubmapError
+from gtsam_mamd.errors import PayloadGoneError, SubmapError
 from gtsam_mamd.submap.store import Store
 
 #: The fixed part of a zip local file header: signature, versions, flags, ..., name and extra lengths.
@@ -45,8 +46,11 @@ class PayloadFile:
         try:
             return self.store.fs.open(self.store.path(self.rel), "rb")
         except FileNotFoundError:
-            raise SubmapError(f"{self.where}: the payload is gone (its agent published a newer one while it was "
-                              "being read); fuse again") from None
+            raise self.gone() from None
+
+    def gone(self) -> PayloadGoneError:
+        return PayloadGoneError(f"{self.where}: the payload is gone (its agent published a newer one while it was "
+                                "being read); fuse again")
 
     def handle(self) -> BinaryIO:
         """A seekable handle: the kept one (local stores) or a new one, which the caller closes."""
@@ -121,6 +125,8 @@ class PayloadRows(Sequence[np.ndarray]):
                 with zipfile.ZipFile(f) as z, z.open(self.info.filename) as m:
                     m.seek(offset)
                     blob = m.read(size)
+        except FileNotFoundError:
+            raise self.source.gone() from None
         except (OSError, zipfile.BadZipFile, EOFError) as exc:
             raise SubmapError(f"{self.source.where}: cannot read keyframe {k} of '{self.info.filename}' ({exc})") from None
         finally:

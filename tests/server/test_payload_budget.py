@@ -18,9 +18,10 @@ import pytest
 from bench.fuse import make_submap
 from gtsam_mamd.config import load_config
 from gtsam_mamd.data.synth import generate_scene
-from gtsam_mamd.errors import ConfigError
+from gtsam_mamd.errors import ConfigError, PayloadGoneError
 from gtsam_mamd.prior import make_prior
 from gtsam_mamd.server import PairCache, fuse
+from gtsam_mamd.server import watch as watch_module
 from gtsam_mamd.server.payload_cache import MB, PayloadCache, budget_bytes, keyframe_nbytes
 from gtsam_mamd.submap.format import FileEntry, sha256
 from gtsam_mamd.submap.reader import read_manifest, read_submap
@@ -143,3 +144,24 @@ def test_memory_budget_config(cfg):
     assert load_config(overrides=("server.memory_budget=512",)).server.memory_budget == 512.0
     with pytest.raises(ConfigError, match="memory_budget"):
         load_config(overrides=("server.memory_budget=-1",))
+
+
+def test_a_payload_removed_while_read_is_named_and_the_watch_fuses_again(submaps, cfg, prior, tmp_path, monkeypatch):
+    data = read_submap(submaps[1])
+    write_submap("memory://budget/agent2", data)
+    lazy = read_submap("memory://budget/agent2", lazy=True)
+    Store("memory://budget/agent2").remove(lazy.manifest.payload)  # as an agent republishing on an object store
+    with pytest.raises(PayloadGoneError, match="agent2"):
+        lazy.X[0]
+    calls = []
+
+    def flaky(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise PayloadGoneError("memory://budget/agent2: the payload is gone")
+        return fuse(*args, **kwargs)
+
+    monkeypatch.setattr(watch_module, "fuse", flaky)
+    rounds = watch_module.watch(submaps, str(tmp_path / "out"), prior, cfg, poll_s=0, sleep=lambda s: None)
+    assert len(calls) == 2 and len(rounds) == 1 and rounds[0].keyframes == sum(
+        read_submap(u).num_keyframes for u in submaps)

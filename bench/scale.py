@@ -13,7 +13,8 @@ without ``server.memory_budget``: ``--agents`` agents (16 at most, one synthetic
 keyframes each, made straight from the scene's ground truth as bench/fuse.py makes them (no tracking;
 64x48 images, one robust round of 10 LM iterations, so that the server is what runs), fused at
 ``--steps`` sizes up to N (the first agents of the fleet), each size twice, unbounded and with
-``--budget`` MB, each fusion in a process of its own from a cold pair cache. For each: wall time,
+``--budget`` MB, each fusion in a process of its own from a cold pair cache. For each: wall and CPU time
+(the CPU time of the fusion's process, the fairer figure on a shared machine),
 the fusion's peak resident memory (sampled every 50 ms) and its growth over the process before it
 fused, the payload cache's peak bytes and decodes, and the matched pairs' bytes (the other state
 that grows with the keyframes, not under the budget). ``--quick``: 4 agents, 48 keyframes.
@@ -94,12 +95,13 @@ def fuse_child(out: str, urls: list[str], overrides: tuple[str, ...] = OVERRIDES
     torch.set_num_threads(1)
     prior, cfg = make_prior("simulated", device="cpu"), load_config(overrides=overrides)
     before = resident_mb()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     pairs = PairCache()
     with ResidentPeak() as rss:
         res = fuse(urls, out, prior, cfg, cache=pairs)
     c = res.report["counts"]
-    return {"fuse_s": time.perf_counter() - t0, "timings": res.report["timings"], "keyframes": c["keyframes"],
+    return {"fuse_s": time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0,
+            "timings": res.report["timings"], "keyframes": c["keyframes"],
             "graph_edges": c["graph_edges"], "candidates": c["candidates"],
             "components": len(res.report["components"]),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
@@ -144,14 +146,13 @@ def memory_run(total: int, agents: int, budget_mb: float, steps: int, tmp: Path)
         for label, extra in (("unbounded", ()), ("budget", (f"server.memory_budget={budget_mb}",))):
             r = child(tmp / f"fused{n}_{label}", urls[:n], MEMORY_OVERRIDES + extra)
             row["keyframes"] = r["keyframes"]
-            row[label] = {"fuse_s": r["fuse_s"], "rss_mb": r["rss_fusion_peak_mb"],
+            row[label] = {"fuse_s": r["fuse_s"], "cpu_s": r["cpu_s"], "rss_mb": r["rss_fusion_peak_mb"],
                           "rss_growth_mb": r["rss_fusion_peak_mb"] - r["rss_before_mb"], "edges_s": r["timings"]["edges"],
                           "graph_s": r["timings"]["graph"], "graph_edges": r["graph_edges"],
                           "payload_peak_mb": r["payload_cache"]["peak_bytes"] / MB,
                           "decoded": r["payload_cache"]["decoded"], "max_decodes": r["payload_cache"]["max_decodes"],
                           "pair_cache_mb": r["pair_cache_mb"]}
-            print(f"  {row['keyframes']} keyframes, {label}: {r['fuse_s']:.0f} s, {r['rss_fusion_peak_mb']:.0f} MB",
-                  file=sys.stderr)
+            print(f"  {row['keyframes']} keyframes, {label}: {json.dumps(row[label])}", file=sys.stderr)
         rows.append(row)
     return {"agents": agents, "keyframes_per_agent": per_agent, "budget_mb": budget_mb, "make_s": make_s,
             "rows": rows}
@@ -163,13 +164,13 @@ def print_memory(run: dict) -> dict:
           f"simulated prior, submaps from ground truth (made in {run['make_s']:.0f} s); budget {run['budget_mb']} MB")
     print("RSS: the fusion's sampled peak resident memory (+ its growth over the process before fusing); payload:"
           " the payload cache's peak; pairs: the matched pairs held (not under the budget)")
-    print(f"{'KF':>5} {'edges':>6} {'pairs MB':>8} | {'fuse s':>7} {'RSS MB':>12} {'payload MB':>10} | "
-          f"{'fuse s':>7} {'RSS MB':>12} {'payload MB':>10} {'decodes':>8} {'max/KF':>6}")
+    print(f"{'KF':>5} {'edges':>6} {'pairs MB':>8} | {'CPU s':>7} {'RSS MB':>12} {'payload MB':>10} | "
+          f"{'CPU s':>7} {'RSS MB':>12} {'payload MB':>10} {'decodes':>8} {'max/KF':>6}")
     print(f"{'':>21} | {'unbounded':^32} | {'with the budget':^48}")
     for r in run["rows"]:
         u, b = r["unbounded"], r["budget"]
-        print(f"{r['keyframes']:>5} {u['graph_edges']:>6} {u['pair_cache_mb']:>8.1f} | {u['fuse_s']:>7.1f} "
-              f"{u['rss_mb']:>6.0f} (+{u['rss_growth_mb']:>3.0f}) {u['payload_peak_mb']:>10.1f} | {b['fuse_s']:>7.1f} "
+        print(f"{r['keyframes']:>5} {u['graph_edges']:>6} {u['pair_cache_mb']:>8.1f} | {u['cpu_s']:>7.1f} "
+              f"{u['rss_mb']:>6.0f} (+{u['rss_growth_mb']:>3.0f}) {u['payload_peak_mb']:>10.1f} | {b['cpu_s']:>7.1f} "
               f"{b['rss_mb']:>6.0f} (+{b['rss_growth_mb']:>3.0f}) {b['payload_peak_mb']:>10.1f} {b['decoded']:>8} "
               f"{b['max_decodes']:>6}")
     kf = [r["keyframes"] for r in run["rows"]]
@@ -179,16 +180,16 @@ def print_memory(run: dict) -> dict:
         rows = [r[label] for r in run["rows"]]
         head[label] = {"rss_mb": [round(x["rss_mb"]) for x in rows], "rss_growth_mb": [round(x["rss_growth_mb"]) for x in rows],
                        "payload_mb": [round(x["payload_peak_mb"], 1) for x in rows],
-                       "fuse_s": [round(x["fuse_s"], 1) for x in rows]}
+                       "fuse_s": [round(x["fuse_s"], 1) for x in rows], "cpu_s": [round(x["cpu_s"], 1) for x in rows]}
         if len(kf) > 1:
             head[label]["rss_mb_per_1000_kf"] = round(1000 * float(np.polyfit(kf, [x["rss_mb"] for x in rows], 1)[0]), 1)
-            head[label]["fuse_s_growth"] = round(slope(kf, [x["fuse_s"] for x in rows]), 2)
+            head[label]["cpu_s_growth"] = round(slope(kf, [x["cpu_s"] for x in rows]), 2)
     head["pair_cache_mb"] = [round(r["unbounded"]["pair_cache_mb"], 1) for r in run["rows"]]
-    head["time_ratio_budget"] = round(last["budget"]["fuse_s"] / last["unbounded"]["fuse_s"], 2)
+    head["cpu_ratio_budget"] = round(last["budget"]["cpu_s"] / last["unbounded"]["cpu_s"], 2)
     if len(kf) > 1:
-        print("growth per 1000 keyframes: RSS unbounded {} MB, with the budget {} MB; fusion time exponent unbounded "
+        print("growth per 1000 keyframes: RSS unbounded {} MB, with the budget {} MB; fusion CPU time exponent unbounded "
               "{}, with the budget {}".format(head["unbounded"]["rss_mb_per_1000_kf"], head["budget"]["rss_mb_per_1000_kf"],
-                                               head["unbounded"]["fuse_s_growth"], head["budget"]["fuse_s_growth"]))
+                                               head["unbounded"]["cpu_s_growth"], head["budget"]["cpu_s_growth"]))
     return head
 
 

@@ -3,6 +3,8 @@
 Stages (each timed in the report):
 
 1. ``read``: every submap into the global keyframe buffer (:mod:`.buffer`); bad ones are skipped.
+   The keyframes' payloads stay in the store and are decoded when a stage needs them, through a
+   cache of at most ``server.memory_budget`` MB (:mod:`.payload_cache`; ``payload_cache`` in the report).
 2. ``retrieval``: candidate edges, predecessor, the agents' own, intra- and inter-agent retrieval
    (:mod:`.loops`).
 3. ``edges``: decode, match and verify each candidate (cached per keyframe pair).

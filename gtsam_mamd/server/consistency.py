@@ -201,7 +201,7 @@ def _choose(cands: dict[int, list[tuple[np.ndarray, int]]], by_pair: dict, point
             improved = False
             for a in agents:
                 for c in range(len(cands[a])):
-                    trial = dict(best, **{a: c})
+                    trial = {**best, a: c}
                     if total(trial) > total(best):
                         best, improved = trial, True
     return {a: cands[a][best[a]][0] for a in agents}

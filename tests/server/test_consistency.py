@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from factors import sim3
-from gtsam_mamd.config import load_config
+from gtsam_mamd.config import ServerConfig, load_config
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
@@ -16,7 +16,7 @@ from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.graph.edges import Edge
 from gtsam_mamd.server.align import estimate_alignment
 from gtsam_mamd.server.buffer import AgentMap, GlobalBuffer
-from gtsam_mamd.server.consistency import consistent_alignment
+from gtsam_mamd.server.consistency import MAX_CANDIDATES, MAX_COMBINATIONS, _choose, consistent_alignment
 
 H = W = 16
 BLOCK = 32  # pixels per edge in each keyframe
@@ -118,3 +118,14 @@ def test_agents_without_a_chain_of_edges_are_their_own_component():
     shared = consistent_alignment(s.buf, edges, load_config().server, shared_origin=True)
     assert np.allclose(shared.transforms[1], np.eye(4))
     assert _rotation_error_deg(shared.estimated[1], s.G[1]) < 0.1
+
+
+def test_joint_choice_by_coordinate_ascent_over_many_combinations():
+    """Beyond MAX_COMBINATIONS the choice runs by coordinate ascent (agent indices as keys)."""
+    agents = 6
+    assert MAX_CANDIDATES ** agents > MAX_COMBINATIONS
+    cands = {a: [(np.eye(4) + np.eye(4, k=3) * k, MAX_CANDIDATES - k) for k in range(MAX_CANDIDATES)]
+             for a in range(agents)}
+    chosen = _choose(cands, {}, {}, ServerConfig())
+    assert sorted(chosen) == list(range(agents))
+    assert all(np.array_equal(chosen[a], cands[a][0][0]) for a in range(agents))  # nothing explained: the first

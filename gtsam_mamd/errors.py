@@ -19,3 +19,7 @@ class CheckpointError(MamdError):
 
 class SubmapError(MamdError):
     """A submap directory that is missing, incomplete, of another format version or corrupted."""
+
+
+class MapError(MamdError):
+    """A map (fused folder) that is missing, changed, of another version, or made otherwise than the run."""

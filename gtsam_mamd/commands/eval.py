@@ -22,6 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--run: output folder (default: the run folder); --table: write the Markdown here (a file)")
     p.add_argument("--sequence", default=None, metavar="NAME",
                    help="column name of the run in tables (default: the scene of its sequences)")
+    p.add_argument("--lineage", action="store_true",
+                   help="--run MAP: evaluate the map and each of its parent maps in turn, into OUT/0 (the map), "
+                        "OUT/1 (its parent) and so on; needs --out")
     p.add_argument("--no-recon", action="store_true", help="skip the reconstruction metrics")
     p.add_argument("--no-icp", action="store_true", help="align the map by the trajectory's Sim(3) only")
     p.add_argument("--no-plots", action="store_true", help="do not write trajectories.png and map.png")
@@ -69,11 +72,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from gtsam_mamd.eval.run_eval import evaluate_run
 
     protocol = ReconProtocol(args.recon_beyond, args.icp_direction, args.recon_voxel)
-    res = evaluate_run(args.run, out=args.out, gt=args.gt, data_root=args.data_root, sequence=args.sequence,
-                       recon=not args.no_recon, icp=not args.no_icp, plots=not args.no_plots,
-                       baselines_file=_baselines_file(args), protocol=protocol)
-    print(res.table)
-    print("eval: wrote " + ", ".join(res.files.values()))
+    runs = [(args.run, args.out)]
+    if args.lineage:
+        from gtsam_mamd.server.format import lineage
+
+        if args.out is None:
+            raise DataError("eval --lineage: give --out (the parent maps are never written)")
+        runs = [(url, f"{args.out.rstrip('/')}/{k}") for k, url in enumerate(lineage(args.run))]
+    for k, (run, out) in enumerate(runs):
+        if args.lineage:
+            print(f"map {k} of {len(runs)} in the lineage ({'the map' if k == 0 else f'ancestor {k}'}): {run}")
+        res = evaluate_run(run, out=out, gt=args.gt, data_root=args.data_root, sequence=args.sequence,
+                           recon=not args.no_recon, icp=not args.no_icp, plots=not args.no_plots,
+                           baselines_file=_baselines_file(args), protocol=protocol)
+        print(res.table)
+        print("eval: wrote " + ", ".join(res.files.values()))
     return 0
 
 

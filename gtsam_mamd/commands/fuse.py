@@ -25,6 +25,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="decode and match the candidate edges as Ray tasks on this cluster (auto, ray://host:10001, "
                         "or 'local'); without it server.edge_workers local processes do")
+    p.add_argument("--map", default=None, metavar="FUSED",
+                   help="a fused folder (an earlier map) that these agents join: its keyframes, edges and pairs are "
+                        "reused, only pairs with a new keyframe are decoded; the output is a new map naming it as its "
+                        "parent, and FUSED is never written")
+    fixing = p.add_mutually_exclusive_group()
+    fixing.add_argument("--map-fixed", dest="map_fixed", action="store_const", const=True, default=None,
+                        help="--map: hold the old map's keyframes fixed (the default when the map is marked final)")
+    fixing.add_argument("--map-refine", dest="map_fixed", action="store_const", const=False,
+                        help="--map: refine the whole graph, old keyframes included (the default for a map not "
+                             "marked final)")
+    p.add_argument("--final", action="store_true",
+                   help="mark the output map final: later joins keep its keyframes fixed unless given --map-refine")
     add_viz_options(p)
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="keep every decoded keyframe pair in DIR (a path or fsspec URL), so that a restarted fuse "
@@ -69,10 +81,18 @@ def cmd_fuse(args: argparse.Namespace) -> int:
 
 def _fuse(args: argparse.Namespace, viz) -> int:
     from gtsam_mamd.config import apply_overrides, prior_overrides
+    from gtsam_mamd.errors import ConfigError
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
 
     cfg = run_config(args)
+    join = None
+    if args.map is not None:
+        from gtsam_mamd.server.join import Join
+
+        join = Join(args.map, args.map_fixed)
+    elif args.map_fixed is not None:
+        raise ConfigError("fuse: --map-fixed and --map-refine need --map")
     if args.prior is None:
         name = _wait_for_prior(args) if args.watch else _recorded_prior(args.agents)
         cfg = apply_overrides(cfg, prior_overrides(name))
@@ -100,7 +120,8 @@ def _fuse(args: argparse.Namespace, viz) -> int:
 
         done: list = []
         rounds = watch(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin, poll_s=args.poll,
-                       timeout_s=args.timeout, on_round=report, cache=cache)
+                       timeout_s=args.timeout, on_round=report, cache=cache, final=args.final,
+                       join=join)
         if not rounds and read_published(args.out) is not None:
             print(f"fuse --watch: {args.out} is up to date with every submap (resumed)")
             return 0
@@ -110,7 +131,8 @@ def _fuse(args: argparse.Namespace, viz) -> int:
             return 1
         print(f"fuse --watch: {len(rounds)} fusion rounds -> {args.out}")
         return 0
-    result = fuse(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin, cache=cache)
+    result = fuse(args.agents, args.out, prior, cfg, shared_origin=args.shared_origin, cache=cache, join=join,
+                  final=args.final)
     viz.fused(args.out)
     print(result.summary)
     return 0

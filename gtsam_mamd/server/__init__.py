@@ -6,6 +6,7 @@
 - :mod:`.align`: per-agent Sim(3) into the global frame (RANSAC Umeyama, spanning tree);
 - :mod:`.robust`: graduated down-weighting and rejection of false loops around the global solve;
 - :mod:`.fuse`: the orchestration and the outputs;
+- :mod:`.map_state`, :mod:`.join`: a fused folder as a map, and new sessions joining it (``fuse --map``);
 - :mod:`.format`: the fused folder's files, and :func:`~gtsam_mamd.server.format.open_run` to read a run.
 """
 

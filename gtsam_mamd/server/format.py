@@ -9,6 +9,9 @@ A fused folder (a local path or an fsspec URL)::
     map_component<k>.ply       the points of each further component (own frame), if any
     transforms.json            per-agent Sim(3) into the global frame, and ``keyframe_scales``: the
                                Sim(3) scale of each fused keyframe (which its TUM line drops)
+    map.json                   the map state (:class:`MapState`): what a later session joining this
+                               map reads (``fuse --map``, :mod:`.join`)
+    pairs/<pair>.npz           the stored matches of each accepted edge's keyframe pair
     report.json                written last: ``agents`` lists ``{"name", "url", ...}`` per fused
                                agent (the submap, for its manifest), ``skipped`` the submaps left
                                out (``{"url", "reason"}``), ``components`` the agent groups,
@@ -32,7 +35,7 @@ import numpy as np
 from gtsam_mamd.data.ply import read_ply
 from gtsam_mamd.data.tum import Trajectory
 from gtsam_mamd.errors import DataError, MamdError
-from gtsam_mamd.submap.format import KEYFRAMES_TUM, MANIFEST, MAP_PLY, TRAJECTORY_TUM, Manifest
+from gtsam_mamd.submap.format import KEYFRAMES_TUM, MANIFEST, MAP_PLY, TRAJECTORY_TUM, Manifest, sha256
 from gtsam_mamd.submap.reader import read_manifest
 from gtsam_mamd.submap.store import Store
 
@@ -203,3 +206,148 @@ def open_run(url: Union[str, Path]) -> Run:
             keep = remap[labels] >= 0
             xyz, labels = xyz[keep], remap[labels[keep]]
         return Run(store.url, "fused", agents, xyz, labels, report, skipped)
+
+
+#: A fused folder's map state (:class:`MapState`), which ``fuse --map`` starts from.
+MAP_STATE = "map.json"
+#: The folder of a map's stored keyframe pairs (one ``.npz`` per accepted pair, see :mod:`.pair_store`).
+PAIRS_DIR = "pairs"
+MAP_FORMAT = "gtsam-mamd map"
+#: The map state's version: raised whenever a field is added, removed or changes meaning; a reader
+#: accepts only its own version.
+MAP_VERSION = 1
+#: The fields a map and the run joining it must agree on (:attr:`MapState.made_with`).
+MADE_WITH = ("prior", "use_calib", "fix_scale", "retrieval_method", "image_size")
+
+
+@dataclass
+class MapSubmap:
+    """A submap fused into a map: its agent's name in the map, its URL, and the sha256 of its manifest."""
+
+    agent: str
+    url: str
+    manifest_sha256: str
+
+
+@dataclass
+class MapEdge:
+    """An accepted edge of a map between two keyframes (agent name, keyframe id), its kind and source."""
+
+    i: tuple[str, int]
+    j: tuple[str, int]
+    kind: str
+    source: str
+
+
+@dataclass
+class MapState:
+    """What a join needs of a fused folder (``map.json``).
+
+    Attributes:
+        made_with: :data:`MADE_WITH` -> value (image size as [W, H]).
+        submaps: the fused submaps, the reference agent first.
+        poses: (agent name, keyframe id) -> fused (4, 4) camera-to-world Sim(3), the map's frame.
+        transforms: agent name -> fused (4, 4) Sim(3) from the agent's own frame into the map's.
+        components: agent names per component (the first holds the reference).
+        edges: the accepted edges; their matches are ``pairs/<file>`` (:attr:`pairs`).
+        pairs: relative paths of the stored pairs, one per edge, in ``edges`` order.
+        final: the map is marked final (joins keep its keyframes fixed by default).
+        parent: ``{"url", "report_sha256"}`` of the map this one extended, or None.
+    """
+
+    made_with: dict
+    submaps: list[MapSubmap]
+    poses: dict[tuple[str, int], np.ndarray]
+    transforms: dict[str, np.ndarray]
+    components: list[list[str]]
+    edges: list[MapEdge]
+    pairs: list[str]
+    final: bool = False
+    parent: Optional[dict] = None
+
+    def to_json(self) -> bytes:
+        """``map.json``; floats are written exactly (shortest round-trip repr)."""
+        doc = {"format": MAP_FORMAT, "version": MAP_VERSION, "made_with": self.made_with,
+               "final": self.final, "parent": self.parent,
+               "submaps": [vars(s) for s in self.submaps],
+               "poses": [[a, int(k), np.asarray(T, dtype=np.float64).reshape(-1).tolist()]
+                         for (a, k), T in self.poses.items()],
+               "transforms": {a: np.asarray(T, dtype=np.float64).reshape(-1).tolist()
+                              for a, T in self.transforms.items()},
+               "components": self.components,
+               "edges": [[list(e.i), list(e.j), e.kind, e.source, p] for e, p in zip(self.edges, self.pairs)]}
+        return json.dumps(doc, indent=1).encode()
+
+    @classmethod
+    def from_json(cls, blob: bytes, where: str) -> "MapState":
+        """Parse ``map.json`` (``where`` names the file in errors).
+
+        Raises:
+            DataError: not JSON, another format or version, or a malformed field (named).
+        """
+        try:
+            doc = json.loads(blob)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise DataError(f"{where}: not valid JSON ({exc})") from None
+        if not isinstance(doc, dict) or doc.get("format") != MAP_FORMAT:
+            raise DataError(f"{where}: not a {MAP_FORMAT} state (field 'format')")
+        if doc.get("version") != MAP_VERSION:
+            raise DataError(f"{where}: map version {doc.get('version')!r}, but this gtsam-mamd reads version "
+                            f"{MAP_VERSION} only (field 'version'); fuse the map's submaps afresh")
+        field_name = "made_with"
+        try:
+            made_with = {k: doc["made_with"][k] for k in MADE_WITH}
+            field_name = "submaps"
+            submaps = [MapSubmap(str(s["agent"]), str(s["url"]), str(s["manifest_sha256"])) for s in doc["submaps"]]
+            field_name = "poses"
+            poses = {(str(a), int(k)): _pose(T) for a, k, T in doc["poses"]}
+            field_name = "transforms"
+            transforms = {str(a): _pose(T) for a, T in doc["transforms"].items()}
+            field_name = "components"
+            components = [[str(a) for a in c] for c in doc["components"]]
+            field_name = "edges"
+            edges, pairs = [], []
+            for i, j, kind, source, rel in doc["edges"]:
+                edges.append(MapEdge((str(i[0]), int(i[1])), (str(j[0]), int(j[1])), str(kind), str(source)))
+                pairs.append(str(rel))
+            field_name = "final"
+            final = bool(doc.get("final", False))
+            field_name = "parent"
+            parent = doc.get("parent")
+            if parent is not None and not {"url", "report_sha256"} <= set(parent):
+                raise KeyError("url")
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DataError(f"{where}: malformed field '{field_name}' ({exc!r})") from None
+        return cls(made_with, submaps, poses, transforms, components, edges, pairs, final, parent)
+
+
+def _pose(flat) -> np.ndarray:
+    """A (4, 4) float64 pose from 16 numbers."""
+    T = np.asarray(flat, dtype=np.float64)
+    if T.shape != (16,) or not np.isfinite(T).all():
+        raise ValueError("a pose is 16 finite numbers")
+    return T.reshape(4, 4)
+
+
+def lineage(url: Union[str, Path]) -> list[str]:
+    """A map and its ancestors, newest first: each ``map.json``'s parent, in turn.
+
+    Raises:
+        DataError: a parent whose ``report.json`` is missing or no longer has the checksum its child
+            recorded (the file is named), or a chain that loops.
+    """
+    chain = [Store(url).url]
+    while True:
+        store = Store(chain[-1])
+        parent = _json(store, MAP_STATE).get("parent") if store.exists(MAP_STATE) else None
+        if not isinstance(parent, dict):
+            return chain
+        up = Store(str(parent.get("url")))
+        if not up.exists(REPORT):
+            raise DataError(f"{up.url_of(REPORT)}: missing; it is the parent map of {store.url}")
+        if sha256(up.read_bytes(REPORT)) != parent.get("report_sha256"):
+            raise DataError(f"{up.url_of(REPORT)}: checksum mismatch: the parent map of {store.url} changed "
+                            "after it was joined")
+        if up.url in chain:
+            raise DataError(f"{store.url_of(MAP_STATE)}: the parent chain loops back to {up.url}")
+        chain.append(up.url)

@@ -31,7 +31,7 @@ import json
 import os
 import time
 from dataclasses import dataclass
-from typing import Iterable, Mapping, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Iterable, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
@@ -52,11 +52,15 @@ from gtsam_mamd.server.consistency import consistent_alignment
 from gtsam_mamd.server.format import (COMPONENT_PREFIX, KEYFRAME_SCALES, REPORT, TRANSFORMS, component_map,
                                       keyframes_file, trajectory_file)
 from gtsam_mamd.server.loops import PairCache, Verified, build_index, propose, verify
+from gtsam_mamd.server.map_state import state_of, write_state
 from gtsam_mamd.server.robust import RobustResult, robust_optimize
 from gtsam_mamd.submap.format import sha256
 from gtsam_mamd.submap.limits import ReaderLimits
 from gtsam_mamd.submap.store import Store
 from gtsam_mamd.timing import StageTimer
+
+if TYPE_CHECKING:
+    from gtsam_mamd.server.join import Join
 
 @dataclass
 class FuseResult:
@@ -201,6 +205,11 @@ def _summary(report: dict, out: str) -> str:
                      + " (agents outside the first are in their own frame, not in map.ply)")
     for s in report["skipped"]:
         lines.append(f"  skipped: {s['reason']}")
+    join = report["map"]["join"]
+    if join is not None:
+        lines.append(f"  joined map {join['parent']}: {len(join['old_agents'])} old agent(s) "
+                     f"{'held fixed' if join['map_fixed'] else 'refined'}, {join['carried_edges']} old edges "
+                     f"from its stored pairs")
     res = report["residuals"]
     lines.append(f"  graph cost {res['before']:.4g} -> {res['after']:.4g} ({res['rounds']} robust round(s))")
     t = report["timings"]
@@ -255,7 +264,8 @@ def initial_poses(buf: GlobalBuffer, alignment: Alignment, warm: Optional[Mappin
 def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.PathLike], prior: PointmapPrior,
          cfg: Config, shared_origin: bool = False, cache: Optional[PairCache] = None,
          extra_candidates: Iterable[tuple[KeyframeKey, KeyframeKey]] = (),
-         initial: Optional[Mapping[KeyframeKey, np.ndarray]] = None) -> FuseResult:
+         initial: Optional[Mapping[KeyframeKey, np.ndarray]] = None, join: Optional["Join"] = None,
+         final: bool = False) -> FuseResult:
     """Fuse agents' submaps into one map and write the outputs (see the module docstring).
 
     Args:
@@ -269,6 +279,8 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
         extra_candidates: (agent, keyframe id) pairs added to the candidates (``injected``).
         initial: (agent, keyframe id) -> global pose from an earlier fusion, to warm-start the solve
             (see :func:`initial_poses`).
+        join: the map these submaps join (:mod:`.join`): its submaps are fused first, from its state.
+        final: mark the output map final (a later join keeps its keyframes fixed by default).
 
     Raises:
         SubmapError: when no submap is usable (the message lists each one's reason).
@@ -281,14 +293,26 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
     model = ResidualModel.resolve(cfg, prior)
     with timer.stage("read"):
         setup = choose(prior, cfg.retrieval.method, cfg.server.min_score, encodes=False)
+        made_with = {"prior": prior.name, "use_calib": model.calibrated, "fix_scale": model.fix_scale,
+                     "retrieval_method": setup.method}
+        if join is not None:
+            join.check_output(out)
+            join.check_made_with(made_with)
+            submap_urls = join.submap_urls(list(submap_urls))
         buf = load_buffer(submap_urls, prior, model, setup.method,
                           ReaderLimits(cfg.server.max_submap_keyframes, cfg.server.max_payload_bytes))
+        if join is not None:
+            join.bind(buf)
+            join.load_pairs(cache)
     if not buf.agents:
         reasons = "; ".join(f"{s.url}: {s.reason}" for s in buf.skipped) or "no submap given"
         raise SubmapError(f"nothing to fuse: {reasons}")
+    made_with["image_size"] = list(buf.agents[0].data.manifest.camera.size)
     with timer.stage("retrieval"):
         candidates = propose(buf, cfg.server, setup.min_score, build_index(buf, cfg.retrieval.index, setup),
-                             extra_candidates)
+                             extra_candidates, None if join is None else join.new)
+        if join is not None:
+            candidates = join.candidates(buf, candidates)
     with timer.stage("edges"):
         verified = verify(buf, candidates, prior, cfg, cache)
     accepted = [v.edge for v in verified if v.accepted]
@@ -297,14 +321,23 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
         align = consistent_alignment if cfg.server.align_hypotheses > 1 else estimate_alignment
         alignment = align(buf, [e for e in accepted if e.kind == EdgeKind.INTER], cfg.server, shared_origin,
                           with_scale=not metric)
+        if join is not None:
+            alignment = join.anchor(buf, alignment)
     align_rejected = {k: f for p in alignment.pairs for k, f in p.edge_fracs.items() if k in p.rejected}
     graph_edges = [e for e in accepted if (e.i, e.j) not in align_rejected]
     start = initial_poses(buf, alignment, initial, cfg.server.align_inlier_rel, with_scale=not metric)
     fixed = [buf.agents[comp[0]].gids[0] for comp in alignment.components]
+    solved = graph_edges
+    if join is not None:
+        start = join.start(buf, alignment, start)
+        fixed = join.fixed(buf, alignment, fixed)
+        solved = join.graph_edges(fixed, graph_edges)
     opt = dataclasses.replace(cfg.local_opt, max_iters=cfg.server.max_iters)
     with timer.stage("graph"):
-        robust = robust_optimize(buf.keyframes, graph_edges, fixed, opt, cfg.server, model, start)
+        robust = robust_optimize(buf.keyframes, solved, fixed, opt, cfg.server, model, start)
     poses = {g: robust.solution.poses.get(g, start[g]) for g in buf.keyframes}
+    if join is not None:
+        poses = join.poses(buf, alignment, poses, start)
     with timer.stage("output"):
         transforms = _transforms(buf, alignment, poses, with_scale=not metric)
         store = Store(out)
@@ -326,6 +359,9 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
             if name.startswith(COMPONENT_PREFIX) and name not in current:
                 store.remove(name)
         put(TRANSFORMS, json.dumps(transforms, indent=2).encode())
+        components = [[buf.agents[a].name for a in comp] for comp in alignment.components]
+        write_state(put, state_of(buf, poses, transforms, components, verified, made_with, final,
+                                  None if join is None else join.parent), verified, buf)
     loops, records = _loop_report(buf, verified, align_rejected, robust, robust.weights)
     sol = robust.solution
     report = {
@@ -339,7 +375,8 @@ def fuse(submap_urls: Iterable[Union[str, os.PathLike]], out_url: Union[str, os.
                     "placed_by": _placed_by(buf, alignment, a.index),
                     "complete": a.data.manifest.complete} for a in buf.agents],
         "skipped": [{"url": s.url, "reason": s.reason} for s in buf.skipped],
-        "components": [[buf.agents[a].name for a in comp] for comp in alignment.components],
+        "components": components,
+        "map": {"final": bool(final), "join": None if join is None else join.record(buf)},
         "counts": {"keyframes": len(buf), "frames": sum(int((a.data.frames["kf"] >= 0).sum()) for a in buf.agents),
                    "candidates": len(candidates), "verified": sum(v.accepted for v in verified),
                    "graph_edges": len(graph_edges) - len(robust.rejected),

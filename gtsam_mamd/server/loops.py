@@ -147,7 +147,8 @@ def build_index(buf: GlobalBuffer, cfg: RetrievalIndexConfig, setup: Optional[Re
 
 
 def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: KeyframeIndex | AsmkIndex,
-            extra: Iterable[tuple[KeyframeKey, KeyframeKey]] = ()) -> list[Candidate]:
+            extra: Iterable[tuple[KeyframeKey, KeyframeKey]] = (),
+            new: Optional[set[int]] = None) -> list[Candidate]:
     """All candidate edges, de-duplicated per unordered pair, in a deterministic order.
 
     Args:
@@ -157,6 +158,9 @@ def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Keyfr
         index: the global retrieval index (:func:`build_index`).
         extra: additional (agent, keyframe id) pairs to verify (``injected``); pairs naming an
             absent agent or keyframe are ignored.
+        new: agents joining a map (buffer indices); with it only pairs with a keyframe of theirs
+            are proposed: their own edges and retrieval queries, and each other agent's keyframes
+            queried against theirs alone (a join, :mod:`.join`).
     """
     found: dict[tuple[int, int], Candidate] = {}
 
@@ -167,22 +171,25 @@ def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Keyfr
         if (i, j) not in found:
             found[(i, j)] = Candidate(i, j, _kind(buf, i, j), source)
 
-    for agent in buf.agents:
+    fresh = [a for a in buf.agents if new is None or a.index in new]
+    for agent in fresh:
         for a, b in zip(agent.gids, agent.gids[1:]):
             add(a, b, CandidateSource.PREDECESSOR)
     if cfg.use_agent_edges:
-        for agent in buf.agents:
+        for agent in fresh:
             for e in agent.data.edges:
                 ki, kj = (agent.name, int(e["i"])), (agent.name, int(e["j"]))
                 if ki in buf.gid_of and kj in buf.gid_of:
                     add(buf.gid_of[ki], buf.gid_of[kj], CandidateSource.AGENT)
-    others = {a.index: [b.index for b in buf.agents if b.index != a.index] for a in buf.agents}
+    others = {a.index: [b.index for b in buf.agents if b.index != a.index and (new is None or a.index in new
+                                                                             or b.index in new)] for a in buf.agents}
     for agent in buf.agents:
+        k_intra = cfg.k_intra if new is None or agent.index in new else 0
         for row, gid in enumerate(agent.gids):
             desc = buf.keyframes[gid].frame.encoding.retrieval
             lo, hi = max(0, row - cfg.intra_exclude), row + cfg.intra_exclude + 1
             near = [(agent.index, g) for g in agent.gids[lo:hi]]
-            queries = [(cfg.k_intra, [agent.index], near), (cfg.k_inter, others[agent.index], [])]
+            queries = [(k_intra, [agent.index], near), (cfg.k_inter, others[agent.index], [])]
             for k, agents, exclude in queries:
                 if k <= 0 or not agents:
                     continue

@@ -29,8 +29,34 @@ STATE = "watch.json"
 _FIELDS = ("idx_i2j", "valid_j", "Q_j", "idx_j2i", "valid_i", "Q_i")
 
 
-def _file(key_i: KeyframeKey, key_j: KeyframeKey) -> str:
+def pair_file(key_i: KeyframeKey, key_j: KeyframeKey) -> str:
+    """The file name of a pair's matches (in a cache folder, or a map's ``pairs/``)."""
     return f"{key_i[0]}.{int(key_i[1])}--{key_j[0]}.{int(key_j[1])}.npz"
+
+
+def pair_bytes(key_i: KeyframeKey, key_j: KeyframeKey, edge: Edge) -> bytes:
+    """One pair's matches (``edge``: i is ``key_i``, j is ``key_j``) as an uncompressed ``.npz`` (about
+    18 bytes per pixel; zlib saves 40 % at the cost of the writes' time)."""
+    return npz_bytes({**edge.to_arrays(), "agent_i": np.array(key_i[0]), "kf_i": np.array(key_i[1]),
+                      "agent_j": np.array(key_j[0]), "kf_j": np.array(key_j[1]), "kind": np.array(edge.kind)},
+                     compress=False)
+
+
+def read_pair(blob: bytes, device: Union[str, torch.device] = "cpu") -> tuple[KeyframeKey, KeyframeKey, Edge]:
+    """The keys and matches of a :func:`pair_bytes` blob (node ids -1).
+
+    Raises:
+        ValueError: not such a blob.
+    """
+    try:
+        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+            key_i = (str(z["agent_i"]), int(z["kf_i"]))
+            key_j = (str(z["agent_j"]), int(z["kf_j"]))
+            arrays = {k: torch.as_tensor(z[k], device=device) for k in _FIELDS}
+            kind = str(z["kind"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"not a stored keyframe pair ({exc})") from None
+    return key_i, key_j, Edge(-1, -1, **arrays, kind=kind)
 
 
 class PersistentPairCache(PairCache):
@@ -52,21 +78,15 @@ class PersistentPairCache(PairCache):
 
     def _load(self, name: str) -> None:
         try:
-            with np.load(io.BytesIO(self.store.read_bytes(name)), allow_pickle=False) as z:
-                key_i = (str(z["agent_i"]), int(z["kf_i"]))
-                key_j = (str(z["agent_j"]), int(z["kf_j"]))
-                arrays = {k: torch.as_tensor(z[k], device=self.device) for k in _FIELDS}
-                kind = str(z["kind"])
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            key_i, key_j, edge = read_pair(self.store.read_bytes(name), self.device)
+        except (OSError, ValueError):
             return  # unreadable: decoded again when needed
-        super().put(key_i, key_j, Edge(-1, -1, **arrays, kind=kind))
+        super().put(key_i, key_j, edge)
         self.loaded += 1
 
     def put(self, key_i: KeyframeKey, key_j: KeyframeKey, edge: Edge) -> None:
         super().put(key_i, key_j, edge)
-        self.store.write_bytes(_file(key_i, key_j), npz_bytes(
-            {**edge.to_arrays(), "agent_i": np.array(key_i[0]), "kf_i": np.array(key_i[1]), "agent_j": np.array(key_j[0]),
-             "kf_j": np.array(key_j[1]), "kind": np.array(edge.kind)}, compress=False))
+        self.store.write_bytes(pair_file(key_i, key_j), pair_bytes(key_i, key_j, edge))
 
     def read_state(self) -> Optional[dict]:
         """The watch state saved with the last published fusion, or None."""

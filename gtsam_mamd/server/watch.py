@@ -29,6 +29,7 @@ from gtsam_mamd.config import Config
 from gtsam_mamd.errors import SubmapError
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.server.fuse import FuseResult, fuse, read_published
+from gtsam_mamd.server.join import Join
 from gtsam_mamd.server.loops import PairCache
 from gtsam_mamd.server.pair_store import PersistentPairCache
 from gtsam_mamd.submap.reader import read_manifest
@@ -69,7 +70,8 @@ def submap_state(url: str) -> Optional[SubmapState]:
 def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shared_origin: bool = False,
           poll_s: float = 2.0, timeout_s: Optional[float] = None,
           on_round: Optional[Callable[[WatchRound, FuseResult], None]] = None,
-          sleep: Callable[[float], None] = time.sleep, cache: Optional[PairCache] = None) -> list[WatchRound]:
+          sleep: Callable[[float], None] = time.sleep, cache: Optional[PairCache] = None,
+          final: bool = False, join: Optional[Join] = None) -> list[WatchRound]:
     """Fuse the submaps at ``urls`` into ``out`` each time one of them is republished.
 
     Args:
@@ -80,6 +82,8 @@ def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shar
         sleep: the wait between polls (tests pass a function that publishes the next submap).
         cache: decoded pairs to start from and extend (default: a new cache); a
             :class:`PersistentPairCache` also makes the watch resumable (see the module docstring).
+        join: the map the submaps join (each round is a join, :mod:`~gtsam_mamd.server.join`).
+        final: mark each published map final (see :func:`~gtsam_mamd.server.fuse.fuse`).
 
     Returns:
         the rounds, in order.
@@ -102,7 +106,8 @@ def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shar
             t0 = time.perf_counter()
             decoded0, hits0 = cache.decoded, cache.hits
             published = [u for u in urls if states[u] is not None]
-            result = fuse(published, out, prior, cfg, shared_origin=shared_origin, cache=cache, initial=warm)
+            result = fuse(published, out, prior, cfg, shared_origin=shared_origin, cache=cache, initial=warm,
+                          final=final, join=join)
             warm = {result.buffer.key_of[g]: np.asarray(T) for g, T in result.poses.items()}
             seen.update({u: states[u] for u in changed})
             if persistent:

@@ -31,6 +31,15 @@ rejected them, and the joint keyframe ATE (Sim(3), all agents) against the clean
 ``--plot PNG`` also a figure of both.
 
     python bench/fuse.py --false-loops [--quick] [--plot docs/images/false_loops.png]
+
+``--join`` measures a session joining a map (``fuse --map``), on one scene of 4 agents x 30
+keyframes (``--quick``: 4 x 12): agents 1 and 2 are fused into map A, then agents 3 and 4 join it
+with A's keyframes fixed and again refining everything, side by side with fusing all four from
+scratch and with fusing agents 3 and 4 alone (each with a fresh pair cache): wall time, pairs
+decoded and the joint keyframe ATE (Sim(3), all agents of the result). The goal: a join in at most
+1.2x the time of fusing the new agents alone.
+
+    python bench/fuse.py --join [--quick]
 """
 
 from __future__ import annotations
@@ -158,17 +167,23 @@ def keyframe_ate(result) -> float:
     return joint_ate(pairs, "sim3").rmse
 
 
+def scene_submaps(root: Path, name: str, agents: int, K: int, prior, cfg) -> list[str]:
+    """A rendered scene of ``agents`` x 2K frames and each agent's submap made from it (:func:`make_submap`)."""
+    scene = generate_scene(root / "scene", scene=name, agents=agents, frames=2 * K, size=(128, 96), seed=0)
+    rng = np.random.default_rng(K)
+    urls = []
+    for a in range(agents):
+        url = str(root / "submaps" / f"agent{a + 1}")
+        write_submap(url, make_submap(scene / f"{name}_part{a + 1}", f"agent{a + 1}", a, prior, cfg, rng))
+        urls.append(url)
+    return urls
+
+
 def false_loops(K: int, root: Path, prior, cfg, plot: Optional[str]) -> dict:
     """Rejection precision/recall and joint ATE against the forged fraction (see the docstring)."""
     from gtsam_mamd.eval import forged
 
-    scene = generate_scene(root / "scene", scene="benchfl", agents=AGENTS, frames=2 * K, size=(128, 96), seed=0)
-    rng = np.random.default_rng(K)
-    urls = []
-    for a in range(AGENTS):
-        url = str(root / "submaps" / f"agent{a + 1}")
-        write_submap(url, make_submap(scene / f"benchfl_part{a + 1}", f"agent{a + 1}", a, prior, cfg, rng))
-        urls.append(url)
+    urls = scene_submaps(root, "benchfl", AGENTS, K, prior, cfg)
     cache = PairCache()
     clean = fuse(urls, root / "clean", prior, cfg, cache=cache)
     buf = clean.buffer
@@ -206,6 +221,30 @@ def false_loops(K: int, root: Path, prior, cfg, plot: Optional[str]) -> dict:
         plot_false_loops(rows, clean_ate, len(true_inter), plot)
         print(f"plot: {plot}")
     return {"true_inter_edges": len(true_inter), "clean_ate_m": clean_ate, "rows": rows}
+
+
+def join_bench(K: int, root: Path, prior, cfg) -> dict:
+    """Session join against fusing from scratch and the new agents alone (see the docstring)."""
+    from gtsam_mamd.server.join import Join
+
+    urls = scene_submaps(root, "benchjoin", 4, K, prior, cfg)
+    old, new = urls[:2], urls[2:]
+    rows = {}
+
+    def timed(name: str, submaps, out: str, join=None) -> None:
+        cache = PairCache()
+        t0 = time.perf_counter()
+        res = fuse(submaps, root / out, prior, cfg, cache=cache, join=join)
+        rows[name] = {"wall_s": time.perf_counter() - t0, "decoded": res.report["cache"]["decoded"],
+                      "hits": res.report["cache"]["hits"], "keyframes": len(res.poses), "ate_m": keyframe_ate(res),
+                      "edges_s": res.report["timings"]["edges"], "graph_s": res.report["timings"]["graph"]}
+
+    timed("scratch", urls, "scratch")
+    timed("new_alone", new, "new_alone")
+    timed("map_a", old, "map_a")
+    timed("join_fixed", new, "join_fixed", Join(str(root / "map_a"), map_fixed=True))
+    timed("join_refined", new, "join_refined", Join(str(root / "map_a"), map_fixed=False))
+    return rows
 
 
 def plot_false_loops(rows: list[dict], clean_ate: float, n_true: int, path: str) -> None:
@@ -249,8 +288,28 @@ def main() -> None:
                     help="processes of the parallel edge run (default: one per core)")
     ap.add_argument("--false-loops", action="store_true", help="false-loop rejection against the forged fraction")
     ap.add_argument("--plot", default=None, metavar="PNG", help="--false-loops: write the figure here")
+    ap.add_argument("--join", action="store_true", help="a session joining a map, against fusing from scratch")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.join:
+        print_machine()
+        K = 12 if args.quick else 30
+        print(f"config overrides: {' '.join(OVERRIDES)}; 4 agents x {K} keyframes")
+        with tempfile.TemporaryDirectory() as tmp:
+            rows = join_bench(K, Path(tmp), make_prior("simulated", device="cpu"), load_config(overrides=OVERRIDES))
+        alone = rows["new_alone"]["wall_s"]
+        for name, r in rows.items():
+            print(f"{name:<13} {r['keyframes']:>4} kfs | {r['wall_s']:6.1f} s ({r['wall_s'] / alone:.2f} x new alone; "
+                  f"edges {r['edges_s']:.1f} s, graph {r['graph_s']:.1f} s) | {r['decoded']:>4} pairs decoded, "
+                  f"{r['hits']:>4} from the map | joint keyframe ATE {100 * r['ate_m']:.3f} cm", flush=True)
+        print(json.dumps({"bench": "fuse_join", "keyframes_per_agent": K,
+                          **{f"{n}_s": round(r["wall_s"], 2) for n, r in rows.items()},
+                          **{f"{n}_decoded": r["decoded"] for n, r in rows.items()},
+                          **{f"{n}_ate_m": round(r["ate_m"], 5) for n, r in rows.items()},
+                          "join_fixed_vs_new_alone": round(rows["join_fixed"]["wall_s"] / alone, 3),
+                          "join_refined_vs_new_alone": round(rows["join_refined"]["wall_s"] / alone, 3),
+                          "join_fixed_vs_scratch": round(rows["join_fixed"]["wall_s"] / rows["scratch"]["wall_s"], 3)}))
+        return
     if args.false_loops:
         print_machine()
         cfg = load_config(overrides=OVERRIDES)

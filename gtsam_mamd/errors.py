@@ -23,3 +23,7 @@ class SubmapError(MamdError):
 
 class PayloadGoneError(SubmapError):
     """A submap payload that was removed while it was being read (its agent published a newer one)."""
+
+
+class MapError(MamdError):
+    """A map (fused folder) that is missing, changed, of another version, or made otherwise than the run."""

@@ -31,6 +31,7 @@ from gtsam_mamd.config import Config
 from gtsam_mamd.errors import PayloadGoneError, SubmapError
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.server.fuse import FuseResult, fuse, read_published
+from gtsam_mamd.server.join import Join
 from gtsam_mamd.server.loops import PairCache
 from gtsam_mamd.server.pair_store import PersistentPairCache
 from gtsam_mamd.submap.reader import read_manifest
@@ -71,7 +72,8 @@ def submap_state(url: str) -> Optional[SubmapState]:
 def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shared_origin: bool = False,
           poll_s: float = 2.0, timeout_s: Optional[float] = None,
           on_round: Optional[Callable[[WatchRound, FuseResult], None]] = None,
-          sleep: Callable[[float], None] = time.sleep, cache: Optional[PairCache] = None) -> list[WatchRound]:
+          sleep: Callable[[float], None] = time.sleep, cache: Optional[PairCache] = None,
+          final: bool = False, join: Optional[Join] = None) -> list[WatchRound]:
     """Fuse the submaps at ``urls`` into ``out`` each time one of them is republished.
 
     Args:
@@ -82,6 +84,8 @@ def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shar
         sleep: the wait between polls (tests pass a function that publishes the next submap).
         cache: decoded pairs to start from and extend (default: a new cache); a
             :class:`PersistentPairCache` also makes the watch resumable (see the module docstring).
+        join: the map the submaps join (each round is a join, :mod:`~gtsam_mamd.server.join`).
+        final: mark each published map final (see :func:`~gtsam_mamd.server.fuse.fuse`).
 
     Returns:
         the rounds, in order.
@@ -105,7 +109,8 @@ def watch(urls: Sequence[str], out: str, prior: PointmapPrior, cfg: Config, shar
             decoded0, hits0 = cache.decoded, cache.hits
             published = [u for u in urls if states[u] is not None]
             try:
-                result = fuse(published, out, prior, cfg, shared_origin=shared_origin, cache=cache, initial=warm)
+                result = fuse(published, out, prior, cfg, shared_origin=shared_origin, cache=cache, initial=warm,
+                              final=final, join=join)
             except PayloadGoneError:  # a payload replaced while the round read it: again at the next poll
                 if timeout_s is not None and time.monotonic() - t_start > timeout_s:
                     return rounds

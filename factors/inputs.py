@@ -106,6 +106,28 @@ def confidences(q, n: int) -> np.ndarray:
     return q
 
 
+def per_match_sigma(name: str, value, n: int) -> tuple[object, Optional[np.ndarray]]:
+    """A last-row sigma given per match: ``(value, None)`` for a number or a noise model, else
+    ``(median, sigmas (N,))`` for N positive, finite sigmas (arrays, tensors or lists)."""
+    if value is None or isinstance(value, (Real, np.floating, np.integer, gtsam.noiseModel.Base)):
+        return value, None
+    sig = array(name, value, (-1,))
+    if len(sig) != n:
+        raise ValueError(f"{name} has {len(sig)} per-match values for {n} matches")
+    if not (np.isfinite(sig).all() and (sig > 0).all()):
+        raise ValueError(f"{name} must be positive and finite per match, got a minimum of {sig.min()}")
+    return float(np.median(sig)), sig
+
+
+def sqrt_information(q: np.ndarray, sigmas: np.ndarray, last: Optional[np.ndarray]) -> np.ndarray:
+    """(N, rows) ``sqrt(q) / sigma`` of N matches: per-row sigmas (rows,), the last row's per match
+    (``last`` (N,)) when given."""
+    s = np.sqrt(q)[:, None] / sigmas
+    if last is not None:
+        s[:, -1] = np.sqrt(q) / last
+    return s
+
+
 def noise_and_loss(first, second, numeric: tuple[str, str], noise, loss, huber, rows: int,
                    names: tuple[str, ...]) -> tuple[np.ndarray, str, float]:
     """Per-row sigmas (rows,), loss name and threshold from numbers or a ``gtsam.noiseModel``.

@@ -35,6 +35,7 @@ class PixelDepthResiduals(DenseResiduals):
         used = q > 0
         for name, a in (("X_j", X_j), ("uv_i", uv_i), ("logz_i", logz_i)):
             inputs.finite_rows(name, a, used)
+        sigma_depth, per_match = inputs.per_match_sigma("sigma_depth", sigma_depth, len(X_j))
         sigmas, loss, k = inputs.noise_and_loss(sigma_pixel, sigma_depth, ("sigma_pixel", "sigma_depth"), noise,
                                                 loss, huber, self.rows, self.names)
         super().__init__(keys, T_wi, sigmas, loss, k, compress, *inputs.weight(weight, effective_matches, used),
@@ -42,7 +43,7 @@ class PixelDepthResiduals(DenseResiduals):
         self.X_j = np.where(used[:, None], X_j, 1.0)
         self.uv_i = np.where(used[:, None], uv_i, 0.0)
         self.logz_i = np.where(used, logz_i, 0.0)
-        self.sqrt_info = np.sqrt(q)[:, None] / sigmas
+        self.sqrt_info = inputs.sqrt_information(q, sigmas, per_match)
         self.K = inputs.intrinsics(K)
         self.size = inputs.image_size(size)
         self.border = inputs.number("border", border)
@@ -89,7 +90,7 @@ class PixelDepthFactor(DenseMatchFactor):
         K: (3, 3) intrinsics of keyframe i's image, or a ``gtsam.Cal3_S2`` (zero skew); calibrations
             with distortion (``gtsam.Cal3DS2``, ...) are refused: undistort the pixels first.
         sigma_pixel: pixel noise, or a ``gtsam.noiseModel`` of dimension 3 (optionally Robust);
-        sigma_depth: log-depth noise.
+        sigma_depth: log-depth noise, or (N,) per match (``sigma_z / z`` of a depth sensor).
         size: (W, H) of keyframe i's image, for the border test.
         noise, loss, compress, weight, effective_matches, dtype, device, backend: as
             :class:`factors.RayFactor`.

@@ -31,13 +31,14 @@ class RayResiduals(DenseResiduals):
         used = q > 0
         inputs.finite_rows("X_i", X_i, used)
         inputs.finite_rows("X_j", X_j, used)
+        sigma_dist, per_match = inputs.per_match_sigma("sigma_dist", sigma_dist, len(X_i))
         sigmas, loss, k = inputs.noise_and_loss(sigma_ray, sigma_dist, ("sigma_ray", "sigma_dist"), noise, loss,
                                                 huber, self.rows, self.names)
         super().__init__(keys, T_wi, sigmas, loss, k, compress, *inputs.weight(weight, effective_matches, used),
                          dtype, device, backend)
         self.X_i = np.where(used[:, None], X_i, 1.0)
         self.X_j = np.where(used[:, None], X_j, 1.0)
-        self.sqrt_info = np.sqrt(q)[:, None] / sigmas
+        self.sqrt_info = inputs.sqrt_information(q, sigmas, per_match)
         self._unit_i: Optional[tuple[np.ndarray, np.ndarray]] = None
 
     def __getstate__(self) -> dict:
@@ -78,7 +79,8 @@ class RayFactor(DenseMatchFactor):
             an excluded match may be non-finite, any other non-finite value is an error).
         sigma_ray: ray noise (unit-vector units), or a ``gtsam.noiseModel`` of dimension 4
             (Diagonal/Isotropic, optionally Robust) giving the per-row sigmas (and loss);
-        sigma_dist: distance noise (metres or prior units).
+        sigma_dist: distance noise (metres or prior units), or (N,) per match (a depth sensor's
+            noise grows with range); the factor prints their median.
         huber: robust threshold in sigmas for a named loss.
         noise: a ``gtsam.noiseModel`` in place of ``sigma_ray``/``sigma_dist`` (keyword form).
         loss: ``"huber"`` (default, threshold ``huber``), ``"cauchy"``, ``"tukey"``, ``"geman_mcclure"``,

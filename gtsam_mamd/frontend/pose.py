@@ -17,7 +17,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Callable, Optional
+from typing import Callable, Optional, Union
 
 import numpy as np
 import torch
@@ -103,6 +103,7 @@ def solve_pose(residual: ResidualFn, T_init: np.ndarray, huber: float, max_iters
     """Minimise ``sum rho(sqrt_info * e(T))`` over T by IRLS Gauss-Newton.
 
     ``fix_scale``: optimise rotation and translation only (the scale of ``T_init`` is kept).
+    ``max_iters`` 0: no step, ``T_init`` is returned as converged (the guess alone).
     Stops when ``|stop - stop_prev| / stop_prev < rel_error`` or ``|xi| < delta_norm``, ``stop``
     being the ``stop_cost`` (one of :data:`STOP_COSTS`) at each linearisation point.
     The residuals are evaluated in ``dtype``; the normal equations are float64. A system that is
@@ -119,6 +120,8 @@ def solve_pose(residual: ResidualFn, T_init: np.ndarray, huber: float, max_iters
     cost = float("nan")
     damped = 0
     n = 6 if fix_scale else 7
+    if max_iters <= 0:
+        return PoseSolveResult(T, cost, 0, True, True, "", damped)
 
     def cost_at(T_c: np.ndarray) -> float:
         if isinstance(residual, DenseResidual):
@@ -200,14 +203,21 @@ def _kernel_arrays(*tensors: torch.Tensor) -> tuple[np.ndarray, ...]:
     return tuple(t.detach().to(dtype).contiguous().numpy() for t in tensors)
 
 
+def _whitening(sqrt_q: torch.Tensor, sigmas: list[float], last: Union[float, torch.Tensor]) -> torch.Tensor:
+    """(N, rows) ``sqrt(q) / sigma`` of N matches: the first rows' sigmas, then the last row's, a number
+    or (N,) per match (a depth sensor's noise)."""
+    inv = torch.tensor([1 / s for s in sigmas], dtype=sqrt_q.dtype, device=sqrt_q.device)
+    last = torch.as_tensor(last, dtype=sqrt_q.dtype, device=sqrt_q.device)
+    return torch.cat([sqrt_q[:, None] * inv, (sqrt_q / last)[:, None]], dim=1)
+
+
 class RayResidual(DenseResidual):
     """Ray + distance residuals of frame points ``X_f`` (N, 3) against keyframe points ``X_k`` (N, 3);
     ``sqrt_q`` (N,) is ``sqrt(q)`` with 0 for excluded matches."""
 
     def __init__(self, X_k: torch.Tensor, X_f: torch.Tensor, sqrt_q: torch.Tensor, sigma_ray: float,
-                 sigma_dist: float):
-        inv = torch.tensor([1 / sigma_ray] * 3 + [1 / sigma_dist], dtype=X_k.dtype, device=X_k.device)
-        self.X_k, self.X_f, self.s = X_k, X_f, sqrt_q[:, None] * inv
+                 sigma_dist: Union[float, torch.Tensor]):
+        self.X_k, self.X_f, self.s = X_k, X_f, _whitening(sqrt_q, [sigma_ray] * 3, sigma_dist)
         self._arrays: Optional[tuple[np.ndarray, ...]] = None
 
     def __call__(self, T: torch.Tensor):
@@ -231,10 +241,10 @@ class PixelResidual(DenseResidual):
     (N, 2) and log depths ``logz_k`` (N,), in the keyframe's image of intrinsics K and size (W, H)."""
 
     def __init__(self, X_f: torch.Tensor, uv_k: torch.Tensor, logz_k: torch.Tensor, sqrt_q: torch.Tensor,
-                 K: torch.Tensor, size: tuple[int, int], sigma_pixel: float, sigma_depth: float, border: float,
-                 depth_eps: float):
-        inv = torch.tensor([1 / sigma_pixel] * 2 + [1 / sigma_depth], dtype=X_f.dtype, device=X_f.device)
-        self.X_f, self.uv_k, self.logz_k, self.s = X_f, uv_k, logz_k, sqrt_q[:, None] * inv
+                 K: torch.Tensor, size: tuple[int, int], sigma_pixel: float, sigma_depth: Union[float, torch.Tensor],
+                 border: float, depth_eps: float):
+        self.X_f, self.uv_k, self.logz_k = X_f, uv_k, logz_k
+        self.s = _whitening(sqrt_q, [sigma_pixel] * 2, sigma_depth)
         self.K, self.size, self.border, self.depth_eps = K, size, border, depth_eps
         self._arrays: Optional[tuple[np.ndarray, ...]] = None
 

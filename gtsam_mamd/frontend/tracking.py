@@ -153,13 +153,15 @@ class FrameTracker:
         K = torch.as_tensor(frame.camera.K, dtype=X_f.dtype, device=X_f.device)
         X_k = self.model.points(keyframe.pointmap.X, K).reshape(-1, 3)
         if not self.model.calibrated:
-            return ray_residual_fn(X_k, X_f, sqrt_q, cfg.sigma_ray, cfg.sigma_dist)
+            sigma = self.model.depth_sigma(X_k, X_f, sqrt_q * sqrt_q, cfg.sigma_dist)
+            return ray_residual_fn(X_k, X_f, sqrt_q, cfg.sigma_ray, sigma)
         H, W = frame.shape
         z_k = X_k[:, 2]
         ok = z_k > cfg.depth_eps
         logz = torch.log(torch.where(ok, z_k, torch.ones_like(z_k)))
         uv_k = pixel_grid(H, W, X_f.dtype, X_f.device).reshape(-1, 2)
-        return pixel_residual_fn(X_f, uv_k, logz, sqrt_q * ok, K, (W, H), cfg.sigma_pixel, cfg.sigma_depth,
+        sigma = self.model.depth_sigma(X_k, X_f, sqrt_q * sqrt_q, cfg.sigma_depth)
+        return pixel_residual_fn(X_f, uv_k, logz, sqrt_q * ok, K, (W, H), cfg.sigma_pixel, sigma,
                                  cfg.pixel_border, cfg.depth_eps)
 
 

@@ -75,14 +75,15 @@ def _directed_factor(key_t: int, key_s: int, kf_t: Keyframe, kf_s: Keyframe, idx
     device = X_t.device
     dtype = factor_dtype(device)
     q = Q_s[k][ok].to(dtype)
+    X_t, X_s = X_t[ok].to(dtype), X_s[ok].to(dtype)
     if not model.calibrated:
-        return RayFactor(key_t, key_s, X_t[ok].to(dtype), X_s[ok].to(dtype), q, cfg.sigma_ray, cfg.sigma_dist,
+        return RayFactor(key_t, key_s, X_t, X_s, q, cfg.sigma_ray, model.depth_sigma(X_t, X_s, q, cfg.sigma_dist),
                          cfg.huber, weight=weight, dtype=dtype, device=device)
     H_t, W_t = kf_t.frame.shape
     m_ok = m[ok]
     uv = torch.stack([m_ok % W_t, m_ok // W_t], dim=-1).to(dtype)
-    return PixelDepthFactor(key_t, key_s, X_s[ok].to(dtype), uv, torch.log(X_t[ok][:, 2].to(dtype)), q,
-                            kf_t.frame.camera.K, cfg.sigma_pixel, cfg.sigma_depth, cfg.huber, cfg.pixel_border,
+    return PixelDepthFactor(key_t, key_s, X_s, uv, torch.log(X_t[:, 2]), q, kf_t.frame.camera.K, cfg.sigma_pixel,
+                            model.depth_sigma(X_t, X_s, q, cfg.sigma_depth), cfg.huber, cfg.pixel_border,
                             size=(W_t, H_t), depth_eps=cfg.depth_eps, weight=weight, dtype=dtype, device=device)
 
 

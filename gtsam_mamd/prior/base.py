@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from factors import sim3
+from gtsam_mamd.config import DepthNoise
 from gtsam_mamd.data.frame import Frame
 
 
@@ -27,12 +28,17 @@ class PriorCapabilities:
         needs_pose_guess: ``pair`` uses the caller's relative-pose guess (the ``rgbd`` prior).
         simulated: outputs are fabricated from ground truth (the ``simulated`` test prior).
         metric: pointmaps are in metres (depth sensor), not up to an unknown per-pair scale.
+        depth_noise: the per-pixel axial depth noise ``sigma_z(z)`` (metres) that a measuring prior
+            declares (the ``rgbd`` prior's sensor model); the residual model then whitens every
+            distance / log-depth row by it (:class:`~gtsam_mamd.frontend.residual.ResidualModel`).
+            None: the configuration's fixed ``sigma_dist`` / ``sigma_depth`` (MASt3R's weak ones).
     """
 
     descriptors: bool
     needs_pose_guess: bool
     simulated: bool = False
     metric: bool = False
+    depth_noise: Optional[DepthNoise] = None
 
 
 @dataclass

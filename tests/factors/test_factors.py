@@ -256,3 +256,27 @@ def test_excluded_matches_may_hold_non_finite_points():
                   np.array([0.0, 0.0]))
     assert float(np.abs(f.sqrt_info).sum()) == 0.0
     assert f.error(values_of(np.eye(4), np.eye(4))) == 0.0
+
+
+def test_per_match_depth_sigmas_whiten_the_last_row(rng):
+    """A depth sensor's sigma grows with range: given per match, it whitens the distance (log-depth)
+    row of that match alone, the other rows keep their scalar sigma, and the cost follows."""
+    T = sim3.make(gtsam.Rot3.Ypr(0.05, 0.02, 0.0).matrix(), [0.1, 0.0, 0.05])
+    X_i, X_j, q = make_matches(rng, T, n=50, noise=1e-2)
+    sig = rng.uniform(0.001, 0.02, 50)
+    f = RayFactor(K1, K2, X_i, X_j, q, 0.003, sig)
+    np.testing.assert_allclose(f.sqrt_info[:, :3], np.repeat(np.sqrt(q)[:, None] / 0.003, 3, axis=1))
+    np.testing.assert_allclose(f.sqrt_info[:, 3], np.sqrt(q) / sig)
+    v = values_of(np.eye(4), T)
+    P = sim3.act(T, X_j)
+    dist = np.linalg.norm(P, axis=1) - np.linalg.norm(X_i, axis=1)
+    np.testing.assert_allclose(np.asarray(f.whitened(v))[:, 3], np.sqrt(q) * dist / sig, rtol=1e-9, atol=1e-12)
+    assert f"dist={np.median(sig):g}" in str(f._describe(gtsam.DefaultKeyFormatter))
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    uv = (X_i[:, :2] / X_i[:, 2:]) * 300.0 + [160, 120]
+    p = PixelDepthFactor(K1, K2, X_j, uv, np.log(X_i[:, 2]), q, K, 1.0, sig, size=(320, 240))
+    np.testing.assert_allclose(p.sqrt_info[:, 2], np.sqrt(q) / sig)
+    with pytest.raises(ValueError, match="sigma_dist has 3 per-match values for 50 matches"):
+        RayFactor(K1, K2, X_i, X_j, q, 0.003, sig[:3])
+    with pytest.raises(ValueError, match="sigma_depth must be positive"):
+        PixelDepthFactor(K1, K2, X_j, uv, np.log(X_i[:, 2]), q, K, 1.0, -sig, size=(320, 240))

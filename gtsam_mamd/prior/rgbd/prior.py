@@ -3,6 +3,7 @@ dense refinement and the feature registration (see :mod:`gtsam_mamd.prior.rgbd`)
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Optional, Sequence
 
 import cv2
@@ -43,6 +44,7 @@ class RGBDPrior(PointmapPrior):
         super().__init__(device)
         noise.check(Q_conf)
         self.noise = noise
+        self.capabilities = replace(type(self).capabilities, depth_noise=noise)
         self.Q_conf = float(Q_conf)
         self.registration = registration
         self.dense = dense

@@ -19,6 +19,7 @@ import numpy as np
 
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.frame import Frame
+from gtsam_mamd.data.depth_registration import DepthToColour, register_depth
 from gtsam_mamd.data.io import read_depth, read_rgb
 from gtsam_mamd.errors import DataError
 
@@ -95,7 +96,8 @@ class FileSource(FrameSource):
 
     def __init__(self, fmt: str, root: Path, camera: Camera, records: list[FrameFiles],
                  depth_scale: Optional[float] = None, grey: bool = False, calibrated: bool = True,
-                 always_undistort: bool = False, square: bool = False):
+                 always_undistort: bool = False, square: bool = False,
+                 registration: Optional[DepthToColour] = None):
         if not records:
             raise DataError(f"no images found in {root}")
         if any(r.depth is not None for r in records) and depth_scale is None:
@@ -107,6 +109,8 @@ class FileSource(FrameSource):
         self.calibrated = calibrated
         self.always_undistort = always_undistort
         self.square = square
+        #: the depth camera when depth is not registered to colour (``K_depth.txt``), else None
+        self.registration = registration
 
     def __len__(self) -> int:
         return len(self.records)
@@ -128,7 +132,10 @@ class FileSource(FrameSource):
             raise DataError(f"{rec.rgb}: image is {rgb.shape[1]}x{rgb.shape[0]} but the camera of "
                             f"{self.root} is {self.camera.width}x{self.camera.height}")
         depth = None
-        if rec.depth is not None:
+        if rec.depth is not None and self.registration is not None:
+            depth = register_depth(read_depth(rec.depth, self.depth_scale), self.registration, self.camera.K,
+                                   rgb.shape[:2])
+        elif rec.depth is not None:
             depth = read_depth(rec.depth, self.depth_scale, shape=rgb.shape[:2])
         return rgb, depth, str(rec.rgb)
 

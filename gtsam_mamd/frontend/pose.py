@@ -206,9 +206,11 @@ def _kernel_arrays(*tensors: torch.Tensor) -> tuple[np.ndarray, ...]:
 def _whitening(sqrt_q: torch.Tensor, sigmas: list[float], last: Union[float, torch.Tensor]) -> torch.Tensor:
     """(N, rows) ``sqrt(q) / sigma`` of N matches: the first rows' sigmas, then the last row's, a number
     or (N,) per match (a depth sensor's noise)."""
+    if not isinstance(last, torch.Tensor):  # a number: as the scalar sigmas, bit for bit
+        return sqrt_q[:, None] * torch.tensor([1 / s for s in sigmas + [last]], dtype=sqrt_q.dtype,
+                                              device=sqrt_q.device)
     inv = torch.tensor([1 / s for s in sigmas], dtype=sqrt_q.dtype, device=sqrt_q.device)
-    last = torch.as_tensor(last, dtype=sqrt_q.dtype, device=sqrt_q.device)
-    return torch.cat([sqrt_q[:, None] * inv, (sqrt_q / last)[:, None]], dim=1)
+    return torch.cat([sqrt_q[:, None] * inv, (sqrt_q / last.to(sqrt_q.dtype))[:, None]], dim=1)
 
 
 class RayResidual(DenseResidual):

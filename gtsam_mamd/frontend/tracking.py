@@ -19,6 +19,17 @@ returns the pose it placed ``X_kf`` with (``pred.T_ij``, its own checked alignme
 from that pose; a solve that ends more than :data:`MAX_PRIOR_DEV_T` / :data:`MAX_PRIOR_DEV_R`
 away from it (a runaway on badly conditioned matches) is replaced by it, and one that ends within
 :data:`PRIOR_AGREE_TOL` of it needs no further round (the matches came from the same pose).
+
+Why the solve is held near the prior's pose (measured, issue 28): such a prior's matches are made
+*from* the pose (``X_kf`` is the keyframe's depth moved by it), so re-associating and solving is a
+fixed-point iteration whose gain exceeds 1 with point-to-point rows (ray + distance): on the
+synthetic room at 128x96, matches made at a pose 1.24 cm / 0.69 deg off give a solve 1.49 cm /
+1.22 deg off (4.4 cm / 1.9 deg with the distance rows alone), while matches made at the true pose
+give 3 mm / 0.09 deg (0.1 mm with the distance rows alone). On ``holo_agent1`` (256 px, the
+sensor's noise in the distance rows) the clamp does not bind: frame ATE 1.61 cm with it and without
+it (unclamped, later rounds placing the pair at the solved pose). Letting the pipeline's residual
+make the pose needs matches that do not come from the pose (appearance) or rows that ignore the
+association's tangential error (point-to-plane).
 """
 
 from __future__ import annotations

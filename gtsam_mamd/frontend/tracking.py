@@ -23,6 +23,17 @@ returns the pose it placed ``X_kf`` with (``pred.T_ij``, its own checked alignme
 from that pose; a solve that ends more than :data:`MAX_PRIOR_DEV_T` / :data:`MAX_PRIOR_DEV_R`
 away from it (a runaway on badly conditioned matches) is replaced by it, and one that ends within
 :data:`PRIOR_AGREE_TOL` of it needs no further round (the matches came from the same pose).
+
+Why the solve is held near the prior's pose (measured, issue 28): such a prior's matches are made
+*from* the pose (``X_kf`` is the keyframe's depth moved by it), so re-associating and solving is a
+fixed-point iteration whose gain exceeds 1 with point-to-point rows (ray + distance): on the
+synthetic room at 128x96, matches made at a pose 1.24 cm / 0.69 deg off give a solve 1.49 cm /
+1.22 deg off (4.4 cm / 1.9 deg with the distance rows alone), while matches made at the true pose
+give 3 mm / 0.09 deg (0.1 mm with the distance rows alone). On ``holo_agent1`` (256 px, the
+sensor's noise in the distance rows) the clamp does not bind: frame ATE 1.61 cm with it and without
+it (unclamped, later rounds placing the pair at the solved pose). Letting the pipeline's residual
+make the pose needs matches that do not come from the pose (appearance) or rows that ignore the
+association's tangential error (point-to-plane).
 """
 
 from __future__ import annotations
@@ -198,13 +209,15 @@ class FrameTracker:
         K = torch.as_tensor(frame.camera.K, dtype=X_f.dtype, device=X_f.device)
         X_k = self.model.points(keyframe.pointmap.X, K).reshape(-1, 3)
         if not self.model.calibrated:
-            return ray_residual_fn(X_k, X_f, sqrt_q, cfg.sigma_ray, cfg.sigma_dist)
+            sigma = self.model.depth_sigma(X_k, X_f, sqrt_q * sqrt_q, cfg.sigma_dist)
+            return ray_residual_fn(X_k, X_f, sqrt_q, cfg.sigma_ray, sigma)
         H, W = frame.shape
         z_k = X_k[:, 2]
         ok = z_k > cfg.depth_eps
         logz = torch.log(torch.where(ok, z_k, torch.ones_like(z_k)))
         uv_k = pixel_grid(H, W, X_f.dtype, X_f.device).reshape(-1, 2)
-        return pixel_residual_fn(X_f, uv_k, logz, sqrt_q * ok, K, (W, H), cfg.sigma_pixel, cfg.sigma_depth,
+        sigma = self.model.depth_sigma(X_k, X_f, sqrt_q * sqrt_q, cfg.sigma_depth)
+        return pixel_residual_fn(X_f, uv_k, logz, sqrt_q * ok, K, (W, H), cfg.sigma_pixel, sigma,
                                  cfg.pixel_border, cfg.depth_eps)
 
 

@@ -15,7 +15,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from gtsam_mamd.errors import MapError
+from gtsam_mamd.errors import DataError, MapError
 from gtsam_mamd.server.buffer import GlobalBuffer
 from gtsam_mamd.server.format import MAP_STATE, PAIRS_DIR, REPORT, MapEdge, MapState, MapSubmap
 from gtsam_mamd.server.loops import PairCache, Verified
@@ -104,7 +104,10 @@ def open_map(url: str) -> tuple[MapState, dict, str]:
         raise MapError(f"{store.url_of(MAP_STATE)}: missing; this fused folder was written before maps had a "
                        "state; fuse its submaps again to make it a map")
     check_outputs(store, report)
-    state = MapState.from_json(store.read_bytes(MAP_STATE), store.url_of(MAP_STATE))
+    try:
+        state = MapState.from_json(store.read_bytes(MAP_STATE), store.url_of(MAP_STATE))
+    except DataError as exc:
+        raise MapError(str(exc)) from None
     for s in state.submaps:
         digest = manifest_sha256(s.url)
         if digest != s.manifest_sha256:

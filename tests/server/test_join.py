@@ -274,14 +274,14 @@ def test_join_killed_halfway_leaves_the_parent_intact(map_a, synth_submaps, cfg,
     assert set(open_run(a_dir).agents) == set(OLD)
 
 
-def test_eval_lineage_and_export_take_a_joined_map(joined, map_a, tmp_path, capsys):
+def test_eval_lineage_and_export_take_a_joined_map(joined, map_a, synth_root, tmp_path, capsys):
     from gtsam_mamd.cli import main
     from gtsam_mamd.server.format import lineage
 
     fixed = joined[0]
     assert lineage(fixed.out) == [str(Path(fixed.out)), str(Path(map_a[0]).resolve())]
     assert main(["eval", "--run", str(fixed.out), "--lineage", "--out", str(tmp_path / "eval"), "--no-recon",
-                 "--no-plots", "--no-baselines"]) == 0
+                 "--no-plots", "--no-baselines", "--data-root", str(synth_root)]) == 0
     printed = capsys.readouterr().out
     assert "map 0 of 2" in printed and "map 1 of 2" in printed
     for k, agents in ((0, {*OLD, "synth_agent3", PASS2}), (1, set(OLD))):

@@ -1,10 +1,22 @@
-"""The ``rgbd`` prior on the real HoloLens clip: both agents and their fusion.
+"""The ``rgbd`` prior on the real HoloLens clip: each pipeline stage side by side, fusion, and its bound.
 
-Per agent (``holo_agent1``: frames 0-99, ``holo_agent2``: frames 60-159): frames/s, the per-stage
-split in ms per frame, lost frames and ATE (SE(3), the depth being metric, and Sim(3)); then the
-server's fusion of both: its stage split, the accepted inter-agent loops and the joint ATE.
+Per agent (``holo_agent1``: frames 0-99, ``holo_agent2``: frames 60-159), in one run:
 
-    python bench/real.py [--quick]
+- ``guess``: the prior's own poses alone (its dense alignment of the constant-velocity guess, or its
+  feature registration), no tracking solve and no graph (``tracking.max_iters=0``, ``local_opt.max_iters=0``);
+- ``tracking``: plus the dense tracking solve of the pipeline's own residual (still no graph);
+- ``graph``: plus the agent's local keyframe graph (the defaults);
+- ``fused``: plus the server's fusion of both agents;
+- ``oracle``: the fusion again with every inter-agent edge placed at the ground-truth relative pose,
+  which bounds what the server can give.
+
+Each row gives the SE(3) ATE (the depth is metric) on all frames and on the keyframes, each under its
+own alignment (docs/fidelity.md); the fused rows also the joint ATE of both agents under one alignment.
+Then each inter-agent edge the server decoded: its pose error against the ground truth and its status.
+``--sweep`` adds the keyframe rule's threshold (``tracking.match_frac_thresh``) against keyframe
+count, frame / keyframe ATE per agent and the fused joint ATE.
+
+    python bench/real.py [--quick] [--sweep]
 """
 
 from __future__ import annotations
@@ -15,26 +27,124 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.machine import print_machine  # noqa: E402
 
 AGENTS = ("holo_agent1", "holo_agent2")
+#: The stages' overrides on top of the bench's configuration.
+STAGES = {"guess": ("tracking.max_iters=0", "local_opt.max_iters=0"), "tracking": ("local_opt.max_iters=0",),
+          "graph": ()}
+#: ``--sweep``'s keyframe thresholds (the default 0.333 first).
+SWEEP = (0.333, 0.5, 0.7, 0.85)
+
+
+def _ate(gt, path: Path) -> float:
+    """SE(3) ATE RMSE (metres) of the TUM file at ``path`` against ``gt``, under its own alignment."""
+    from gtsam_mamd.eval.ate import Trajectory, ate
+
+    return ate(gt, Trajectory.read(path), "se3").stats.rmse
+
+
+def _gt_pose(gt, t: float) -> np.ndarray:
+    """The ground-truth (4, 4) pose nearest in time to ``t`` (seconds)."""
+    return gt.poses[int(np.argmin(np.abs(np.asarray(gt.timestamps) - t)))]
+
+
+def recording_prior(gts: dict, oracle: bool):
+    """An rgbd prior that records the pose of every inter-agent pair it places, with its ground truth,
+    and with ``oracle`` places them at the ground truth instead."""
+    from factors import sim3
+    from gtsam_mamd.prior import make_prior
+
+    base = type(make_prior("rgbd", device="cpu"))
+
+    class Recording(base):
+        def __init__(self):
+            super().__init__(device="cpu")
+            self.edges: dict[tuple[str, str], tuple[Optional[np.ndarray], np.ndarray]] = {}
+
+        def relative_pose(self, frame_i, frame_j, T_ij=None):
+            a_i, a_j = (f.source.split(" ")[0] for f in (frame_i, frame_j))
+            if a_i == a_j or a_i not in gts or a_j not in gts:
+                return super().relative_pose(frame_i, frame_j, T_ij)
+            truth = sim3.relative(_gt_pose(gts[a_i], frame_i.timestamp), _gt_pose(gts[a_j], frame_j.timestamp))
+            T = truth if oracle else super().relative_pose(frame_i, frame_j, T_ij)
+            self.edges[(frame_i.source, frame_j.source)] = (T, truth)
+            return T
+
+    return Recording()
+
+
+def run_stage(cfg_overrides: tuple, tmp: Path, tag: str, gts: dict) -> dict:
+    """Both agents with the bench configuration plus ``cfg_overrides``: per agent frame / keyframe ATE,
+    keyframes, lost frames, frames/s and the per-stage split (ms per frame); ``out`` the submap folders."""
+    from gtsam_mamd.agent.run import run_agent
+    from gtsam_mamd.config import load_config
+    from gtsam_mamd.data.registry import resolve_sequence
+    from gtsam_mamd.prior import make_prior
+
+    cfg = load_config(overrides=cfg_overrides)
+    rows, outs = {}, []
+    for name in AGENTS:
+        out = tmp / tag / name
+        run = run_agent(resolve_sequence(name), out, make_prior("rgbd", device="cpu"), cfg, progress=False)
+        m = run.manifest
+        n = m.counts.frames
+        rows[name] = {"frames": n, "lost": m.counts.lost, "keyframes": m.counts.keyframes, "fps": round(m.fps, 2),
+                      "ms_per_frame": {k: round(1e3 * v / n, 1) for k, v in m.timings.items()},
+                      "ate_frames_m": _ate(gts[name], out / "trajectory.txt"),
+                      "ate_keyframes_m": _ate(gts[name], out / "keyframes.txt")}
+        outs.append(run.out)
+    return {"agents": rows, "outs": outs, "cfg": cfg}
+
+
+def run_fusion(stage: dict, tmp: Path, tag: str, gts: dict, oracle: bool) -> dict:
+    """The server's fusion of a stage's submaps: per agent frame / keyframe ATE, joint ATE, loops and
+    the inter-agent edges' pose errors."""
+    from factors import sim3
+    from gtsam_mamd.eval.ate import Trajectory, joint_ate
+    from gtsam_mamd.server.format import keyframes_file, trajectory_file
+    from gtsam_mamd.server.fuse import fuse
+
+    prior = recording_prior(gts, oracle)
+    out = tmp / tag
+    t0 = time.perf_counter()
+    res = fuse(stage["outs"], out, prior, stage["cfg"])
+    fuse_s = time.perf_counter() - t0
+    trajs = {a: (gts[a], Trajectory.read(out / trajectory_file(a))) for a in AGENTS}
+    status = {(tuple(r["i"]), tuple(r["j"])): r["status"] for r in res.report["edges"]}
+    edges = []
+    for (si, sj), (T, truth) in prior.edges.items():
+        ki, kj = ((s.split(" ")[0], int(s.split(" ")[-1])) for s in (si, sj))
+        row = {"i": si, "j": sj, "status": str(status.get((ki, kj), status.get((kj, ki), "decoded"))),
+               "t_err_cm": None, "r_err_deg": None}
+        if T is not None:  # None: the prior found no pose
+            row["t_err_cm"] = round(100 * float(np.linalg.norm(sim3.relative(truth, T)[:3, 3])), 2)
+            row["r_err_deg"] = round(float(np.degrees(sim3.rotation_angle(truth, T))), 2)
+        edges.append(row)
+    loops = res.report["loops"].get("|".join(AGENTS), {})
+    return {"agents": {a: {"ate_frames_m": _ate(gts[a], out / trajectory_file(a)),
+                           "ate_keyframes_m": _ate(gts[a], out / keyframes_file(a))} for a in AGENTS},
+            "joint_se3_m": joint_ate(trajs, "se3").rmse, "joint_sim3_m": joint_ate(trajs, "sim3").rmse,
+            "loops_accepted": loops.get("accepted", 0), "loops_candidates": loops.get("candidates", 0),
+            "edges": edges, "fuse_s": fuse_s, "timings": res.report["timings"]}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="img_size 160 instead of 256")
+    ap.add_argument("--sweep", action="store_true", help="also sweep tracking.match_frac_thresh")
     args = ap.parse_args()
     import torch
 
-    from gtsam_mamd.agent.run import run_agent
     from gtsam_mamd.config import load_config
     from gtsam_mamd.data.registry import find_shared_data_root, open_sequence, resolve_sequence
-    from gtsam_mamd.eval.ate import Trajectory, ate, joint_ate
-    from gtsam_mamd.prior import make_prior
-    from gtsam_mamd.server.fuse import fuse
+    from gtsam_mamd.eval.ate import Trajectory
 
     clip = find_shared_data_root()[0] / "hololens_000"
     if not (clip / "images").is_dir():
@@ -42,43 +152,64 @@ def main() -> None:
     torch.set_num_threads(1)
     info = print_machine()
     size = 160 if args.quick else 256
-    cfg = load_config(overrides=(f"dataset.img_size={size}", "local_opt.pixel_stride=8", "matching.radius=1",
-                                 "matching.dilation_max=1"))
-    rows, pairs = [], {}
+    base = (f"dataset.img_size={size}", "local_opt.pixel_stride=8", "matching.radius=1", "matching.dilation_max=1",
+            "prior.name=rgbd")
+    dataset = load_config(overrides=base).dataset
+    gts = {a: Trajectory(*open_sequence(resolve_sequence(a), dataset).gt_trajectory(), "gt") for a in AGENTS}
+    results: dict[str, dict] = {}
+    sweep = []
     with tempfile.TemporaryDirectory() as tmp:
-        outs = []
-        for name in AGENTS:
-            spec = resolve_sequence(name)
-            run = run_agent(spec, Path(tmp) / name, make_prior("rgbd", device="cpu"), cfg, progress=False)
-            m = run.manifest
-            gt = Trajectory(*open_sequence(spec, cfg.dataset).gt_trajectory(), "gt")
-            est = Trajectory.read(Path(tmp) / name / "trajectory.txt")
-            n = m.counts.frames
-            rows.append({"agent": name, "frames": n, "lost": m.counts.lost, "keyframes": m.counts.keyframes,
-                         "fps": m.fps, "ms_per_frame": {k: round(1e3 * v / n, 1) for k, v in m.timings.items()},
-                         "ate_se3_m": ate(gt, est, "se3").stats.rmse, "ate_sim3_m": ate(gt, est, "sim3").stats.rmse})
-            pairs[name] = gt
-            outs.append(run.out)
-        t0 = time.perf_counter()
-        res = fuse(outs, Path(tmp) / "fused", make_prior("rgbd", device="cpu"), cfg)
-        fuse_s = time.perf_counter() - t0
-        fused = {a: (pairs[a], Trajectory.read(Path(tmp) / "fused" / "trajectories" / f"{a}.txt")) for a in AGENTS}
-        joint = {al: joint_ate(fused, al).rmse for al in ("se3", "sim3")}
-        loops = res.report["loops"].get("|".join(AGENTS), {})
-        timings = res.report["timings"]
-    print(f"\nHoloLens clip, rgbd prior, img_size {size}, 1 torch thread on {info['cpu']}")
-    print(f"{'agent':>12} {'frames':>6} {'lost':>4} {'KF':>4} {'fps':>5} {'ATE SE3':>8} {'ATE Sim3':>9}  ms/frame by stage")
-    for r in rows:
-        split = ", ".join(f"{k} {v}" for k, v in sorted(r["ms_per_frame"].items(), key=lambda kv: -kv[1]))
-        print(f"{r['agent']:>12} {r['frames']:>6} {r['lost']:>4} {r['keyframes']:>4} {r['fps']:>5.2f} "
-              f"{100 * r['ate_se3_m']:>6.2f}cm {100 * r['ate_sim3_m']:>7.2f}cm  {split}")
-    print(f"{'fused':>12} inter-agent loops accepted {loops.get('accepted', 0)} of {loops.get('candidates', 0)}, "
-          f"joint ATE SE(3) {100 * joint['se3']:.2f} cm, Sim(3) {100 * joint['sim3']:.2f} cm, {fuse_s:.1f} s "
-          f"(" + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()) + ")")
-    print(json.dumps({"img_size": size, "agents": [{k: (round(v, 4) if isinstance(v, float) else v)
-                                                     for k, v in r.items() if k != "ms_per_frame"} for r in rows],
-                      "fused": {"inter_loops_accepted": loops.get("accepted", 0), "fuse_s": round(fuse_s, 2),
-                                "joint_ate_se3_m": round(joint["se3"], 4), "joint_ate_sim3_m": round(joint["sim3"], 4)}}))
+        tmp = Path(tmp)
+        stages = {tag: run_stage(base + extra, tmp, tag, gts) for tag, extra in STAGES.items()}
+        results = {tag: s["agents"] for tag, s in stages.items()}
+        fused = run_fusion(stages["graph"], tmp, "fused", gts, oracle=False)
+        oracle = run_fusion(stages["graph"], tmp, "oracle", gts, oracle=True)
+        for thresh in (SWEEP if args.sweep else ()):
+            s = stages["graph"] if thresh == SWEEP[0] else \
+                run_stage(base + (f"tracking.match_frac_thresh={thresh}",), tmp, f"kf{thresh}", gts)
+            f = fused if thresh == SWEEP[0] else run_fusion(s, tmp, f"kf{thresh}_fused", gts, oracle=False)
+            sweep.append({"match_frac_thresh": thresh, "agents": s["agents"], "fused": f})
+
+    def cm(x: float) -> str:
+        return f"{100 * x:6.2f}"
+
+    print(f"\nHoloLens clip, rgbd prior, img_size {size}, 1 torch thread on {info['cpu']}; ATE SE(3) in cm, "
+          "each agent under its own alignment")
+    print(f"{'stage':>9} {'agent':>12} {'KF':>4} {'lost':>4} {'fps':>5} {'frames':>6} {'KFs':>6}  ms/frame by stage")
+    for tag, rows in results.items():
+        for a, r in rows.items():
+            split = ", ".join(f"{k} {v}" for k, v in sorted(r["ms_per_frame"].items(), key=lambda kv: -kv[1]))
+            print(f"{tag:>9} {a:>12} {r['keyframes']:>4} {r['lost']:>4} {r['fps']:>5.2f} {cm(r['ate_frames_m'])} "
+                  f"{cm(r['ate_keyframes_m'])}  {split}")
+    for tag, f in (("fused", fused), ("oracle", oracle)):
+        for a, r in f["agents"].items():
+            print(f"{tag:>9} {a:>12} {'':>4} {'':>4} {'':>5} {cm(r['ate_frames_m'])} {cm(r['ate_keyframes_m'])}")
+        print(f"{tag:>9} {'joint':>12} SE(3) {cm(f['joint_se3_m'])}, Sim(3) {cm(f['joint_sim3_m'])}; inter-agent "
+              f"loops accepted {f['loops_accepted']} of {f['loops_candidates']}; {f['fuse_s']:.1f} s ("
+              + ", ".join(f"{k} {v:.1f} s" for k, v in f["timings"].items()) + ")")
+    print("inter-agent edges decoded by the server (pose error against the ground truth):")
+    for e in fused["edges"]:
+        err = "no pose" if e["t_err_cm"] is None else f"{e['t_err_cm']:6.2f} cm {e['r_err_deg']:5.2f} deg"
+        print(f"  {e['i']:>26} -> {e['j']:<26} {err}  {e['status']}")
+    if sweep:
+        print("keyframe threshold sweep (tracking.match_frac_thresh): KF, frame / keyframe ATE per agent, fused joint")
+        for s in sweep:
+            per = "; ".join(f"{a} {r['keyframes']} KF {cm(r['ate_frames_m'])} / {cm(r['ate_keyframes_m'])}"
+                            for a, r in s["agents"].items())
+            print(f"  {s['match_frac_thresh']:5.3f}: {per}; fused {cm(s['fused']['joint_se3_m'])}")
+
+    def head(rows: dict) -> dict:
+        return {a: {"frames_m": round(r["ate_frames_m"], 4), "keyframes_m": round(r["ate_keyframes_m"], 4),
+                    **({"keyframes": r["keyframes"], "lost": r["lost"]} if "keyframes" in r else {})}
+                for a, r in rows.items()}
+
+    print(json.dumps({"img_size": size, "stages": {tag: head(rows) for tag, rows in results.items()},
+                      **{tag: {"agents": head(f["agents"]), "joint_se3_m": round(f["joint_se3_m"], 4),
+                               "joint_sim3_m": round(f["joint_sim3_m"], 4), "loops_accepted": f["loops_accepted"],
+                               "edge_t_err_cm": [e["t_err_cm"] for e in f["edges"] if e["status"] == "accepted"]}
+                         for tag, f in (("fused", fused), ("oracle", oracle))},
+                      "sweep": [{"match_frac_thresh": s["match_frac_thresh"], "agents": head(s["agents"]),
+                                 "joint_se3_m": round(s["fused"]["joint_se3_m"], 4)} for s in sweep]}))
 
 
 if __name__ == "__main__":

@@ -200,7 +200,8 @@ def slope(x: list[float], y: list[float]) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="2 and 4 agents, 24 frames each")
+    ap.add_argument("--quick", action="store_true",
+                    help="2 and 4 agents, 24 frames each; with --keyframes: 4 agents x 12 keyframes")
     ap.add_argument("--keyframes", type=int, help="the memory run instead: this many keyframes in all")
     ap.add_argument("--agents", type=int, default=16, help="agents of the memory run (1 to 16)")
     ap.add_argument("--budget", type=float, default=64.0, help="server.memory_budget of the memory run, MB")

@@ -292,6 +292,19 @@ def test_eval_lineage_and_export_take_a_joined_map(joined, map_a, synth_root, tm
     assert main(["eval", "--run", str(fixed.out), "--lineage"]) == 2  # the parent maps are never written
 
 
+def test_view_takes_a_joined_map(joined, tmp_path):
+    pytest.importorskip("rerun", reason="the viz extra (rerun-sdk) is not installed: pip install 'gtsam-mamd[viz]'")
+    from gtsam_mamd.cli import main
+    from tests.viz.rrd import read_rows
+
+    out = tmp_path / "map_b.rrd"
+    assert main(["view", str(joined[0].out), "--save", str(out)]) == 0
+    rows = read_rows(out)
+    for name in (*OLD, "synth_agent3", PASS2):
+        assert f"/server/trajectories/{name}" in rows and f"/server/keyframes/{name}" in rows, name
+    assert "/server/fused_map" in rows
+
+
 def test_changed_parent_breaks_the_lineage(joined, map_a, tmp_path):
     from gtsam_mamd.errors import DataError
     from gtsam_mamd.server.format import lineage

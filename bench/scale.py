@@ -118,6 +118,28 @@ def child(out: Path, urls: list[str], overrides: tuple[str, ...]) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def one_fleet(n: int, frames: int, tmp: Path) -> dict:
+    """``n`` agents of ``frames`` frames run side by side (the local pool), then fused in a fresh process."""
+    from gtsam_mamd.config import prior_overrides
+    from gtsam_mamd.data.synth import generate_scene
+    from gtsam_mamd.pipeline.jobs import RunOptions
+    from gtsam_mamd.pipeline.local import run_local
+    from gtsam_mamd.pipeline.run import agent_jobs
+
+    scene = generate_scene(tmp / "SynthMultiagent", scene=f"scale{n}", agents=n, frames=frames, size=SIZE, seed=0)
+    seqs = [str(scene / f"scale{n}_part{k}") for k in range(1, n + 1)]
+    jobs = agent_jobs(seqs, str(tmp / f"run{n}"), RunOptions(overrides=OVERRIDES + prior_overrides("simulated")),
+                      fmt="replica_multiagent")
+    t0 = time.perf_counter()
+    outcomes = run_local(jobs)
+    agents_s = time.perf_counter() - t0
+    failed = [o.error for o in outcomes if not o.ok]
+    if failed:
+        sys.exit(f"{n} agents: {len(failed)} failed: {failed[0]}")
+    fused = child(tmp / f"run{n}" / "fused", [j.out for j in jobs], OVERRIDES)
+    return {"agents": n, "agents_s": agents_s, "run_s": agents_s + fused["fuse_s"], **fused}
+
+
 def memory_run(total: int, agents: int, budget_mb: float, steps: int, tmp: Path) -> dict:
     """Peak server memory against keyframes fused, unbounded and with the budget (see the docstring)."""
     from bench.fuse import make_submap

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gtsam_mamd.data.camera import Camera
+
 
 @dataclass(frozen=True)
 class DepthToColour:
@@ -34,10 +36,9 @@ def register_depth(depth: np.ndarray, reg: DepthToColour, K_colour: np.ndarray, 
     (3, 3) from an (H_d, W_d) depth image of the depth camera ``reg`` (metres, 0 or non-finite invalid):
     z-buffered nearest-pixel reprojection."""
     H, W = shape
-    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
-    z = depth[v, u].astype(np.float64)
-    K_d = np.asarray(reg.K_depth, dtype=np.float64)
-    P = np.stack([(u - K_d[0, 2]) / K_d[0, 0] * z, (v - K_d[1, 2]) / K_d[1, 1] * z, z], axis=1)
+    valid = np.isfinite(depth) & (depth > 0)
+    depth_camera = Camera.from_K(reg.K_depth, depth.shape[1], depth.shape[0])
+    P = depth_camera.backproject(np.where(valid, depth, 0.0))[valid].astype(np.float64)
     T = np.asarray(reg.T_cd, dtype=np.float64)
     Q = P @ T[:3, :3].T + T[:3, 3]
     zc = Q[:, 2]

@@ -42,7 +42,7 @@ from factors.align import umeyama
 from gtsam_mamd.config import Config
 from gtsam_mamd.data.ply import ply_bytes
 from gtsam_mamd.data.tum import format_tum
-from gtsam_mamd.errors import SubmapError
+from gtsam_mamd.errors import MapError, SubmapError
 from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.kinds import EdgeKind, LoopStatus
 from gtsam_mamd.palette import AGENT_COLOURS, agent_colour  # noqa: F401 (AGENT_COLOURS was defined here)
@@ -55,7 +55,7 @@ from gtsam_mamd.server.format import (COMPONENT_PREFIX, KEYFRAME_SCALES, REPORT,
                                       keyframes_file, trajectory_file)
 from gtsam_mamd.server.loops import PairCache, Verified, build_index, propose, verify
 from gtsam_mamd.server.payload_cache import PayloadCache, budget_bytes
-from gtsam_mamd.server.map_state import state_of, write_state
+from gtsam_mamd.server.map_state import check_outputs, state_of, write_state
 from gtsam_mamd.server.robust import RobustResult, robust_optimize
 from gtsam_mamd.submap.format import sha256
 from gtsam_mamd.submap.limits import ReaderLimits
@@ -64,6 +64,7 @@ from gtsam_mamd.timing import StageTimer
 
 if TYPE_CHECKING:
     from gtsam_mamd.server.join import Join
+
 
 @dataclass
 class FuseResult:
@@ -417,14 +418,11 @@ def read_published(out_url: Union[str, os.PathLike]) -> Optional[dict]:
         return None
     try:
         report = json.loads(store.read_bytes(REPORT))
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        return None
-    outputs = report.get("outputs") if isinstance(report, dict) else None
-    if not isinstance(outputs, dict) or not outputs:
-        return None
-    for rel, digest in outputs.items():
-        if not store.exists(rel) or sha256(store.read_bytes(rel)) != digest:
+        if not isinstance(report, dict):
             return None
+        check_outputs(store, report)
+    except (json.JSONDecodeError, UnicodeDecodeError, MapError):
+        return None
     return report
 
 

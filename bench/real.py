@@ -17,6 +17,20 @@ Then each inter-agent edge the server decoded: its pose error against the ground
 count, frame / keyframe ATE per agent and the fused joint ATE.
 
     python bench/real.py [--quick] [--sweep]
+
+``--localize`` measures an agent that starts inside a map (``agent --map``) instead, on two splits
+of the clip: ``halves`` (the first half, frames 0-79, makes the map; the second half, 80-159,
+starts in it) and ``interleaved`` (the even frames make the map, the odd frames start in it: the
+same walk again, every image new, about 4.5 cm from the nearest map frame). The map is one agent
+fused alone; the other part then runs three ways side by side: alone (its own map and frame),
+mapping inside the map, and localising only in it (``--localize-only``). Per run: frames placed
+and lost, new keyframes, ms per frame, the SE(3) ATE on the placed frames under their own
+alignment and in the map's frame (under the map agent's alignment onto the ground truth, applied
+unchanged). The issue's goals for localising only: every frame placed or reported lost, 0 new
+keyframes, SE(3) ATE at most 2 cm. On the halves split the walk leaves what the first half saw
+after about frame 82, so most of the second half is rightly reported lost there.
+
+    python bench/real.py --localize [--quick]
 """
 
 from __future__ import annotations
@@ -135,10 +149,93 @@ def run_fusion(stage: dict, tmp: Path, tag: str, gts: dict, oracle: bool) -> dic
             "edges": edges, "fuse_s": fuse_s, "timings": res.report["timings"]}
 
 
+#: ``--localize``'s splits: (map part, part that starts in it), each as (start, stop, subsample) of the clip.
+SPLITS = {"halves": ((0, 80, 1), (80, 160, 1)), "interleaved": ((0, 160, 2), (1, 160, 2))}
+
+
+def _map_frame_ate(gt, est, T_align: np.ndarray) -> float:
+    """Position RMSE (metres) of ``est`` (the map's frame) under ``T_align`` (the map's alignment), against ``gt``."""
+    from factors import sim3
+
+    idx = np.abs(np.asarray(gt.timestamps)[None] - np.asarray(est.timestamps)[:, None]).argmin(1)
+    err = np.linalg.norm(sim3.act(T_align, est.positions) - np.asarray(gt.positions)[idx], axis=1)
+    return float(np.sqrt(np.mean(err ** 2)))
+
+
+def localize_bench(cfg_overrides: tuple, tmp: Path, split: str) -> dict:
+    """The ``--localize`` runs of one split (see the module docstring): one row per way of running its second part."""
+    import dataclasses
+
+    from gtsam_mamd.agent.run import run_agent
+    from gtsam_mamd.config import load_config
+    from gtsam_mamd.data.registry import open_sequence, resolve_sequence
+    from gtsam_mamd.errors import MapError
+    from gtsam_mamd.eval.ate import Trajectory, ate
+    from gtsam_mamd.pipeline.base_map import load_base_map
+    from gtsam_mamd.prior import make_prior
+    from gtsam_mamd.server.format import trajectory_file
+    from gtsam_mamd.server.fuse import fuse
+
+    (a0, a1, stride), (b0, b1, _) = SPLITS[split]
+    cfg = load_config(overrides=cfg_overrides + (f"dataset.subsample={stride}",))
+    prior = make_prior("rgbd", device="cpu")
+    clip = resolve_sequence(AGENTS[0])
+    first = dataclasses.replace(clip, name="holo_first", start=a0, stop=a1)
+    second = dataclasses.replace(clip, name="holo_second", start=b0, stop=b1, agent_id=1)
+    gt_first, gt_second = (Trajectory(*open_sequence(s, cfg.dataset).gt_trajectory(), "gt") for s in (first, second))
+    tmp = tmp / split
+    t0 = time.perf_counter()
+    run_agent(first, tmp / "first", prior, cfg, progress=False)
+    map_dir = tmp / "map"
+    fuse([tmp / "first"], map_dir, prior, cfg)
+    map_s = time.perf_counter() - t0
+    T_align = ate(gt_first, Trajectory.read(map_dir / trajectory_file("holo_first")), "se3").T_align
+    rows = {}
+    for tag, base, only in (("alone", None, False), ("in map", str(map_dir), False), ("localize", str(map_dir), True)):
+        t0 = time.perf_counter()
+        try:
+            run = run_agent(second, tmp / tag, prior, cfg, progress=False,
+                            base=None if base is None else load_base_map(base, prior, cfg), localize_only=only)
+        except MapError as exc:  # mapping in the map, and no frame could be placed: nothing published
+            print(f"{split} / {tag}: {exc}")
+            continue
+        wall = time.perf_counter() - t0
+        c = run.manifest.counts
+        rows[tag] = {"frames": c.frames, "placed": c.tracked, "lost": c.lost, "new_keyframes": c.keyframes,
+                     "placements": c.placements, "ms_per_frame": round(1e3 * wall / c.frames, 1),
+                     "ate_se3_m": None, "map_frame_m": None}
+        if c.tracked >= 3:  # an alignment needs three poses
+            est = Trajectory.read(tmp / tag / "trajectory.txt")
+            rows[tag]["ate_se3_m"] = ate(gt_second, est, "se3").stats.rmse
+            rows[tag]["map_frame_m"] = None if base is None else _map_frame_ate(gt_second, est, T_align)
+    return {"map_s": map_s, "rows": rows, "split": split}
+
+
+def print_localize(size: int, info: dict, results: list[dict]) -> None:
+    """The ``--localize`` tables (one per split) and their JSON line."""
+    def cm(x) -> str:
+        return "-" if x is None else f"{100 * x:.2f}"
+
+    print(f"\nHoloLens clip, rgbd prior, img_size {size}, 1 torch thread on {info['cpu']}; ATE in cm")
+    for res in results:
+        (a0, a1, st), (b0, b1, _) = SPLITS[res["split"]]
+        print(f"{res['split']}: frames {b0}-{b1 - 1} step {st} in a map of frames {a0}-{a1 - 1} step {st} "
+              f"(made in {res['map_s']:.0f} s)")
+        print(f"{'run':>9} {'placed':>6} {'lost':>4} {'new KF':>6} {'ms/frame':>8} {'SE(3) own':>9} {'map frame':>9}")
+        for tag, r in res["rows"].items():
+            print(f"{tag:>9} {r['placed']:>6} {r['lost']:>4} {r['new_keyframes']:>6} {r['ms_per_frame']:>8.1f} "
+                  f"{cm(r['ate_se3_m']):>9} {cm(r['map_frame_m']):>9}")
+    print(json.dumps({"img_size": size, "localize": {
+        res["split"]: {tag: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()}
+                       for tag, r in res["rows"].items()} for res in results}}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="img_size 160 instead of 256")
     ap.add_argument("--sweep", action="store_true", help="also sweep tracking.match_frac_thresh")
+    ap.add_argument("--localize", action="store_true",
+                    help="the second half of the clip started in a map of the first half (agent --map, --localize-only)")
     args = ap.parse_args()
     import torch
 
@@ -154,6 +251,10 @@ def main() -> None:
     size = 160 if args.quick else 256
     base = (f"dataset.img_size={size}", "local_opt.pixel_stride=8", "matching.radius=1", "matching.dilation_max=1",
             "prior.name=rgbd")
+    if args.localize:
+        with tempfile.TemporaryDirectory() as tmp:
+            print_localize(size, info, [localize_bench(base, Path(tmp), split) for split in SPLITS])
+        return
     dataset = load_config(overrides=base).dataset
     gts = {a: Trajectory(*open_sequence(resolve_sequence(a), dataset).gt_trajectory(), "gt") for a in AGENTS}
     results: dict[str, dict] = {}

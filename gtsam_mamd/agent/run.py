@@ -13,17 +13,18 @@ import numpy as np
 import torch
 
 from gtsam_mamd import __version__
+from gtsam_mamd.agent.base_map import BaseMap
 from gtsam_mamd.agent.slam import AgentSLAM
 from gtsam_mamd.config import Config
 from gtsam_mamd.data.preprocess import network_frames
 from gtsam_mamd.data.registry import SequenceSpec, open_sequence
-from gtsam_mamd.errors import DataError
+from gtsam_mamd.errors import DataError, MapError
 from gtsam_mamd.kinds import STATUS_CODES
 from gtsam_mamd.observe import Observer
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.progress import Progress
 from gtsam_mamd.submap.format import AgentInfo, Manifest, PriorInfo, RunCounts, SequenceInfo, SubmapData
-from gtsam_mamd.submap.writer import write_submap
+from gtsam_mamd.submap.writer import write_localization, write_submap
 from gtsam_mamd.timing import StageTimer
 
 #: Stages that run the network (excluded from "FPS without the network").
@@ -97,19 +98,21 @@ def build_manifest(slam: AgentSLAM, spec: SequenceSpec, sequence_len: int, prior
         software={"gtsam_mamd": __version__, "gtsam": getattr(gtsam, "__version__", "4.3"),
                   "torch": torch.__version__, "device": str(prior.device)},
         complete=complete,
-        counts=RunCounts(frames=n, tracked=n - slam.stats.lost, lost=slam.stats.lost, keyframes=len(slam.keyframes),
+        counts=RunCounts(frames=n, tracked=n - slam.stats.lost, lost=slam.stats.lost,
+                         keyframes=0 if slam.localize_only else len(slam.keyframes),
                          edges=len(slam.edges), loop_candidates=slam.stats.loop_candidates,
                          loop_edges=slam.stats.loop_edges, relocalisations=slam.stats.relocalisations,
-                         graph_solves=slam.stats.solves),
+                         graph_solves=slam.stats.solves, placements=slam.stats.placements),
         timings=timings, wall_seconds=round(wall, 3), fps=round(n / wall, 3) if wall > 0 else None,
         fps_excluding_network=round(n / (wall - network), 3) if wall - network > 0 else None,
-        messages=list(slam.stats.messages))
+        messages=list(slam.stats.messages), map=slam.map_origin)
 
 
 def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, cfg: Config,
               agent_id: Optional[int] = None, progress: bool = True, publish_every: int = 0,
               on_frame: Optional[Callable[[int], None]] = None, init_from_gt: bool = False,
-              viz: Optional[Observer] = None) -> AgentRun:
+              viz: Optional[Observer] = None, base: Optional[BaseMap] = None,
+              localize_only: bool = False) -> AgentRun:
     """Run SLAM over a sequence and publish the submap at ``out`` (path or fsspec URL).
 
     Args:
@@ -124,15 +127,24 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         init_from_gt: start from the ground-truth pose of the first frame instead of the identity
             (the shared-origin convention of the MAGiC-SLAM and CP-SLAM benchmarks).
         viz: observes each frame, e.g. logs it for viewing (:mod:`gtsam_mamd.viz`, stage ``viz``); default: nothing.
+        base: a fused map to start in (``agent --map``): the agent is placed by its keyframes and
+            publishes a submap in the map's frame (:attr:`Manifest.map`).
+        localize_only: only localise in ``base``: no keyframe is added and ``out`` receives the
+            frames' poses in the map's frame (:func:`~gtsam_mamd.submap.writer.write_localization`).
+
+    Raises:
+        MapError: mapping in ``base``, no frame of the sequence could be placed in it.
     """
     seq = open_sequence(spec, cfg.dataset)
     timer = StageTimer()
     T_w0 = None
+    if init_from_gt and base is not None:
+        raise DataError(f"sequence '{spec.name}': --init-from-gt and --map both set the agent's frame; give one")
     if init_from_gt:
         T_w0 = seq[0].T_wc_gt
         if T_w0 is None:
             raise DataError(f"sequence '{spec.name}': --init-from-gt needs ground-truth poses, and it has none")
-    slam = AgentSLAM(prior, cfg, spec.agent_id if agent_id is None else agent_id, timer, T_w0)
+    slam = AgentSLAM(prior, cfg, spec.agent_id if agent_id is None else agent_id, timer, T_w0, base, localize_only)
     camera_net = None
     t0 = time.perf_counter()
     published_kfs = 0
@@ -142,6 +154,13 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         manifest = build_manifest(slam, spec, len(seq), prior, cfg, timer, time.perf_counter() - t0, camera_net,
                                   seq.camera, complete, init_from_gt)
         with timer.stage("io"):
+            if localize_only:
+                _, ts, poses = slam.frame_poses()
+                recs = slam.frames
+                frames = {"frame_index": np.array([r.index for r in recs], dtype=np.int64),
+                          "timestamp": np.array([r.timestamp for r in recs], dtype=np.float64),
+                          "status": np.array([STATUS_CODES[r.status] for r in recs], dtype=np.int8)}
+                return write_localization(out, manifest, ts, poses, frames)
             write_submap(out, submap_from_slam(slam, manifest))
         slam.release_inactive()
         return manifest
@@ -157,13 +176,16 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
                 viz.agent_frame(spec.name, slam, net, record)
         if bar is not None:
             bar.update(keyframes=len(slam.keyframes), lost=slam.stats.lost)
-        if publish_every and len(slam.keyframes) - published_kfs >= publish_every:
+        if publish_every and not localize_only and len(slam.keyframes) - published_kfs >= publish_every:
             publish(complete=False)
             published_kfs = len(slam.keyframes)
         if on_frame is not None:
             on_frame(net.index)
     if bar is not None:
         bar.close()
+    if base is not None and not slam.keyframes:
+        raise MapError(f"agent {spec.name}: none of its {len(seq)} frames could be placed in the map {base.url} "
+                       "(no retrieved map keyframe passed the relocalisation rule); nothing was published")
     slam.finish()
     if viz is not None and viz.enabled:
         with timer.stage("viz"):

@@ -22,6 +22,14 @@ docs/fidelity.md), single-threaded and deterministic:
   ``reloc.min_match_frac``. It then becomes a keyframe at the top candidate's pose, the graph is
   solved, and tracking resumes from the *new* keyframe with fresh matches (avoiding the original's
   stale-match and stale-pose bugs).
+- **PLACE** (in a fused map, ``agent --map``; :class:`~gtsam_mamd.agent.base_map.BaseMap`): instead
+  of INIT, each frame is matched against the map keyframes that retrieval proposes, by the same rule
+  as RELOC, until one passes; its pose is then solved against those keyframes, held fixed, so the
+  agent lives in the map's fused frame. Mapping, the placed frame becomes keyframe 0 at that pose
+  (the gauge) and the agent goes on as above. With ``localize_only`` the map keyframes are the
+  agent's keyframes: frames are tracked against them without fusing, the reference switches between
+  them as under ``keyframe_rule: reuse``, no keyframe is added, no graph solved, and a lost frame
+  goes back to PLACE. A frame that cannot be placed is reported lost.
 
 Every frame keeps its pose relative to its reference keyframe, so that after optimisation every
 frame's pose is ``T_wk T_kf``.
@@ -37,9 +45,11 @@ import numpy as np
 import torch
 
 from factors import sim3
+from gtsam_mamd.agent.base_map import BaseMap
 from gtsam_mamd.agent.payloads import KeyframePayloads
 from gtsam_mamd.config import Config
 from gtsam_mamd.data.frame import Frame
+from gtsam_mamd.errors import MapError
 from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe, near_keyframes
 from gtsam_mamd.frontend.residual import ResidualModel
@@ -49,6 +59,7 @@ from gtsam_mamd.graph.edges import Edge, match_pairs
 from gtsam_mamd.kinds import EdgeKind, FrameStatus
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.prior.retrieval_method import announce, choose
+from gtsam_mamd.submap.format import MapOrigin
 from gtsam_mamd.timing import StageTimer
 from retrieval import AsmkIndex, KeyframeIndex
 
@@ -57,6 +68,7 @@ class Mode(Enum):
     INIT = "init"
     TRACKING = "tracking"
     RELOC = "reloc"
+    PLACE = "place"
 
 
 @dataclass
@@ -92,6 +104,8 @@ class AgentStats:
     loop_edges_dropped: int = 0
     #: times the tracker switched its reference to an existing keyframe instead of making a new one
     reuses: int = 0
+    #: frames placed in the base map (the first one, and each after a loss with ``localize_only``)
+    placements: int = 0
     solves: int = 0
     full_solves: int = 0
     #: tracked frames whose pose solve needed damping (an ill-conditioned, not a lost, frame)
@@ -109,10 +123,14 @@ class AgentSLAM:
         timer: stage timer shared with the caller.
         T_w0: pose of the first keyframe (default: the identity, so the agent's map lives in the
             frame of its first camera); benchmarks with a shared origin pass the ground-truth start.
+        base: a fused map to start in (PLACE instead of INIT; ``T_w0`` is then unused).
+        localize_only: track in ``base`` without adding keyframes (needs ``base``).
     """
 
     def __init__(self, prior: PointmapPrior, cfg: Config, agent_id: int = 0, timer: Optional[StageTimer] = None,
-                 T_w0: Optional[np.ndarray] = None):
+                 T_w0: Optional[np.ndarray] = None, base: Optional[BaseMap] = None, localize_only: bool = False):
+        if localize_only and base is None:
+            raise ValueError("localize_only needs a base map")
         self.prior = prior
         self.cfg = cfg
         self.agent_id = agent_id
@@ -136,11 +154,24 @@ class AgentSLAM:
         self._strength: dict[tuple[int, int], float] = {}
         #: keyframes of the last windowed solve (kept resident; empty after a whole-graph solve)
         self._last_nodes: set[int] = set()
-        self.payloads = KeyframePayloads(self.keyframes, prior.device, enabled=cfg.local_opt.window > 0,
-                                         edges=self.edges)
+        self.payloads = KeyframePayloads(self.keyframes, prior.device,
+                                         enabled=cfg.local_opt.window > 0 and not localize_only, edges=self.edges)
         self.retrieval = choose(prior, cfg.retrieval.method, cfg.retrieval.min_thresh)
         announce(self.retrieval)
         self._min_score = self.retrieval.min_score
+        self.localize_only = localize_only
+        #: the map the agent started in, as its manifest records it (None: its own frame)
+        self.map_origin: Optional[MapOrigin] = None if base is None else base.origin(localize_only)
+        #: the map until the agent is placed in it (kept with ``localize_only``: its keyframes are the agent's)
+        self.base = base
+        self._map_index: Optional[KeyframeIndex | AsmkIndex] = None
+        if base is not None:
+            self.mode = Mode.PLACE
+            for kf in base.keyframes:
+                self._map_index = self._index_add(kf, self._map_index)
+            if localize_only:
+                self.keyframes.extend(base.keyframes)
+                self.index = self._map_index
 
     # ------------------------------------------------------------------ per frame
     def process(self, frame: Frame) -> FrameRecord:
@@ -150,6 +181,8 @@ class AgentSLAM:
             record = self._initialise(frame)
         elif self.mode is Mode.TRACKING:
             record = self._track(frame)
+        elif self.mode is Mode.PLACE:
+            record = self._place(frame)
         else:
             record = self._relocalise(frame)
         self.frames.append(record)
@@ -164,16 +197,16 @@ class AgentSLAM:
         with self.timer.stage("prior"):
             X, C = self.prior.mono(frame)
         kf = self._add_keyframe(frame, self._T_w0, self._initial_map(X, C))
-        self._index_add(kf)
+        self.index = self._index_add(kf, self.index)
         self.mode = Mode.TRACKING
         return FrameRecord(frame.index, frame.timestamp, kf.id, np.eye(4), FrameStatus.KEYFRAME)
 
     def _track(self, frame: Frame) -> FrameRecord:
         kf = self.keyframes[self._ref]
-        res = self.tracker.track(frame, kf, self._pose_guess())
+        res = self.tracker.track(frame, kf, self._pose_guess(), fuse=not self.localize_only)
         if not res.ok:
             self.stats.messages.append(f"frame {frame.index}: tracking lost ({res.reason})")
-            self.mode = Mode.RELOC
+            self.mode = Mode.PLACE if self.localize_only else Mode.RELOC
             return FrameRecord(frame.index, frame.timestamp, -1, np.eye(4), FrameStatus.LOST)
         self.stats.damped_frames += res.damped > 0
         # the motion from the last frame, both poses from before this frame's keyframe solve; rigid part only
@@ -181,10 +214,12 @@ class AgentSLAM:
         self._velocity = sim3.make(R, t)
         if not res.new_keyframe:
             return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, FrameStatus.TRACKED)
-        if self.cfg.tracking.keyframe_rule == "reuse":
+        if self.localize_only or self.cfg.tracking.keyframe_rule == "reuse":
             reused = self._reuse(frame, res.T_wf)
             if reused is not None:
                 return reused
+        if self.localize_only:  # no map keyframe passes: keep the reference until tracking is lost
+            return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, FrameStatus.TRACKED)
         new = self._add_keyframe(frame, res.T_wf, self._initial_map(res.X_ff, res.C_ff))
         self.tracker.reset_matches()
         self._connect(new, kf)
@@ -207,6 +242,8 @@ class AgentSLAM:
                                     agents=[self.agent_id])
         proposed = {h.keyframe_id for h in hits}
         proposed |= {n for e in self.edges if self._ref in (e.i, e.j) for n in (e.i, e.j)}
+        if self.localize_only:
+            proposed |= self.base.neighbours.get(self._ref, set())
         proposed.discard(self._ref)
         # the local scale: how far the frame went from the reference whose overlap fell, or the usual spacing
         scale = max(float(np.linalg.norm(T_wf[:3, 3] - self.keyframes[self._ref].T_wc[:3, 3])), self._spacing())
@@ -220,10 +257,11 @@ class AgentSLAM:
             self.release_inactive()
             return None
         kf, res = found
-        self.tracker.fuse(kf, res)
         old, self._ref = self._ref, kf.id
         self.stats.reuses += 1
-        self._close_loop(old, kf.id)
+        if not self.localize_only:
+            self.tracker.fuse(kf, res)
+            self._close_loop(old, kf.id)
         self.release_inactive()
         return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, FrameStatus.TRACKED)
 
@@ -242,9 +280,13 @@ class AgentSLAM:
             self._solve()
 
     def _spacing(self) -> float:
-        """Median distance between the camera centres of sequential keyframes (world units; 0 without any)."""
-        d = [np.linalg.norm(self.keyframes[e.i].T_wc[:3, 3] - self.keyframes[e.j].T_wc[:3, 3])
-             for e in self.edges if e.kind == EdgeKind.SEQUENTIAL]
+        """Median distance between the camera centres of sequential keyframes, or with ``localize_only``
+        of the map's covisible keyframes (world units; 0 without any)."""
+        if self.localize_only:
+            pairs = [(i, j) for i, ns in self.base.neighbours.items() for j in ns if i < j]
+        else:
+            pairs = [(e.i, e.j) for e in self.edges if e.kind == EdgeKind.SEQUENTIAL]
+        d = [np.linalg.norm(self.keyframes[i].T_wc[:3, 3] - self.keyframes[j].T_wc[:3, 3]) for i, j in pairs]
         return float(np.median(d)) if d else 0.0
 
     def _initial_map(self, X: torch.Tensor, C: torch.Tensor) -> CanonicalPointmap:
@@ -259,35 +301,72 @@ class AgentSLAM:
             return self._T_last @ self._velocity
         return self._T_last
 
-    def _relocalise(self, frame: Frame) -> FrameRecord:
-        self.stats.reloc_attempts += 1
+    def _probe(self, frame: Frame, index, keyframes: list[Keyframe]) -> tuple[Optional[Keyframe], list[Edge]]:
+        """Match ``frame`` against the keyframes that ``index`` retrieves from ``keyframes`` (relocalisation's
+        rule): the probe keyframe (id ``len(keyframes)``, at the top candidate's pose, its mono map) and its
+        loop edges to the candidates, or (None, []) when none is retrieved or the rule fails (``reloc.strict``:
+        every candidate, else one, reaches ``reloc.min_match_frac``)."""
         with self.timer.stage("prior"):
             X, C = self.prior.mono(frame)
             enc = self.prior.encode(frame)
         with self.timer.stage("retrieval"):
-            hits = self.index.query(enc.retrieval, k=self.cfg.retrieval.k, min_score=self._min_score,
-                                    agents=[self.agent_id])
-        lost = FrameRecord(frame.index, frame.timestamp, -1, np.eye(4), FrameStatus.LOST)
+            hits = index.query(enc.retrieval, k=self.cfg.retrieval.k, min_score=self._min_score,
+                               agents=[self.agent_id])
         if not hits:
-            return lost
-        candidates = [self.keyframes[h.keyframe_id] for h in hits]
+            return None, []
+        candidates = [keyframes[h.keyframe_id] for h in hits]
         self.payloads.require(h.keyframe_id for h in hits)
-        T_guess = candidates[0].T_wc
-        probe = Keyframe(len(self.keyframes), frame, T_guess, self._initial_map(X, C))
+        probe = Keyframe(len(keyframes), frame, candidates[0].T_wc, self._initial_map(X, C))
         edges = self._match(candidates, probe, kind=EdgeKind.LOOP, guesses=None)
-        fracs = [e.match_frac for e in edges]
-        thresh = self.cfg.reloc.min_match_frac
-        good = [e for e in edges if e.match_frac >= thresh]
+        good = [e for e in edges if e.match_frac >= self.cfg.reloc.min_match_frac]
         if (self.cfg.reloc.strict and len(good) < len(edges)) or not good:
-            return lost
+            return None, []
+        self.stats.messages.append(f"frame {frame.index}: matched keyframes {[e.i for e in edges]} "
+                                   f"(match fractions {np.round([e.match_frac for e in edges], 3).tolist()})")
+        return probe, good
+
+    def _place(self, frame: Frame) -> FrameRecord:
+        """PLACE: the frame's pose in the base map, solved against the map keyframes it matches (held fixed)."""
+        base = self.base
+        H, W = frame.shape
+        if (W, H) != tuple(base.image_size):
+            raise MapError(f"map {base.url}: its keyframes are {base.image_size[0]}x{base.image_size[1]} at the "
+                           f"network resolution and this sequence's frames {W}x{H}; run the agent with the "
+                           "dataset settings (dataset.img_size) the map was made with")
+        self.stats.reloc_attempts += 1
+        probe, good = self._probe(frame, self._map_index, base.keyframes)
+        if probe is None:
+            return FrameRecord(frame.index, frame.timestamp, -1, np.eye(4), FrameStatus.LOST)
+        with self.timer.stage("graph"):
+            nodes = {e.i: base.keyframes[e.i] for e in good}
+            sol = optimize_keyframes({**nodes, probe.id: probe}, good, set(nodes), self.cfg.local_opt, self.residual)
+        T_wf = sol.poses[probe.id]
+        self.stats.placements += 1
+        self.stats.messages.append(f"frame {frame.index}: placed in map {base.url} by its keyframes "
+                                   f"{[base.keys[e.i] for e in good]}")
+        self.tracker.reset_matches()
+        self.mode = Mode.TRACKING
+        if self.localize_only:
+            self._ref = max(good, key=lambda e: e.match_frac).i
+            T_kf = sim3.relative(self.keyframes[self._ref].T_wc, T_wf)
+            return FrameRecord(frame.index, frame.timestamp, self._ref, T_kf, FrameStatus.RELOCALISED)
+        kf = self._add_keyframe(frame, T_wf, probe.pointmap)
+        self.index = self._index_add(kf, self.index)
+        self.base, self._map_index = None, None
+        return FrameRecord(frame.index, frame.timestamp, kf.id, np.eye(4), FrameStatus.KEYFRAME)
+
+    def _relocalise(self, frame: Frame) -> FrameRecord:
+        self.stats.reloc_attempts += 1
+        probe, good = self._probe(frame, self.index, self.keyframes)
+        if probe is None:
+            return FrameRecord(frame.index, frame.timestamp, -1, np.eye(4), FrameStatus.LOST)
         self.keyframes.append(probe)
         self._add_loops(good)
         self._ref = probe.id
-        self._index_add(probe)
+        self.index = self._index_add(probe, self.index)
         self._solve()
         self.stats.relocalisations += 1
-        self.stats.messages.append(f"frame {frame.index}: relocalised against keyframes "
-                                   f"{[e.i for e in good]} (match fractions {np.round(fracs, 3).tolist()})")
+        self.stats.messages.append(f"frame {frame.index}: relocalised against keyframes {[e.i for e in good]}")
         self.tracker.reset_matches()
         self.mode = Mode.TRACKING
         return FrameRecord(frame.index, frame.timestamp, probe.id, np.eye(4), FrameStatus.RELOCALISED)
@@ -298,13 +377,15 @@ class AgentSLAM:
         self.keyframes.append(kf)
         return kf
 
-    def _index_add(self, kf: Keyframe) -> None:
+    def _index_add(self, kf: Keyframe, index: Optional[KeyframeIndex | AsmkIndex]) -> KeyframeIndex | AsmkIndex:
+        """``index`` (a new one when None) with keyframe ``kf`` added under this agent's id."""
         with self.timer.stage("prior"):
             enc = self.prior.encode(kf.frame)
         with self.timer.stage("retrieval"):
-            if self.index is None:
-                self.index = self.retrieval.new_index(enc.retrieval.shape[1], self.cfg.retrieval.index)
-            self.index.add(kf.id, self.agent_id, enc.retrieval)
+            if index is None:
+                index = self.retrieval.new_index(enc.retrieval.shape[1], self.cfg.retrieval.index)
+            index.add(kf.id, self.agent_id, enc.retrieval)
+        return index
 
     def _match(self, targets: list[Keyframe], kf: Keyframe, kind: EdgeKind, guesses) -> list[Edge]:
         """Edges (target, kf) for each target, decoded and matched in one batch."""
@@ -324,7 +405,7 @@ class AgentSLAM:
             hits = self.index.query(enc.retrieval, k=self.cfg.retrieval.k, min_score=self._min_score,
                                     exclude=exclude, agents=[self.agent_id])
         loop_ids = sorted({h.keyframe_id for h in hits} - {prev.id, kf.id})
-        self._index_add(kf)
+        self.index = self._index_add(kf, self.index)
         seq = self._match([prev], kf, EdgeKind.SEQUENTIAL, [sim3.relative(prev.T_wc, kf.T_wc)])
         self.edges.extend(seq)
         if loop_ids:
@@ -397,8 +478,8 @@ class AgentSLAM:
                                   if k not in self._last_nodes and k != self._ref)
 
     def finish(self) -> None:
-        """End of the sequence: a last whole-graph solve unless the last solve was one."""
-        if len(self.keyframes) > 1 and not self._last_full:
+        """End of the sequence: a last whole-graph solve unless the last solve was one (none with ``localize_only``)."""
+        if not self.localize_only and len(self.keyframes) > 1 and not self._last_full:
             self._solve(full=True)
 
     # ------------------------------------------------------------------ results

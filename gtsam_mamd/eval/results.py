@@ -38,9 +38,9 @@ def make_eval(sequence: str, ate: dict, dataset: Optional[str] = None,
         recon: map name -> ``ReconMetrics.to_dict()``.
         runtime: :func:`gtsam_mamd.eval.runtime.summarize_runtime` output.
     """
-    if "keyframes" not in ate:
-        raise DataError("make_eval: the ATE section has no 'keyframes' entry")
-    ids = list(agents) if agents is not None else list(ate["keyframes"]["per_agent"])
+    if not ate:
+        raise DataError("make_eval: the ATE section has neither a 'keyframes' nor a 'frames' entry")
+    ids = list(agents) if agents is not None else list(next(iter(ate.values()))["per_agent"])
     doc = {"format": EVAL_FORMAT, "version": EVAL_VERSION, "sequence": str(sequence),
            "dataset": dataset, "agents": [str(a) for a in ids], "ate": ate}
     if recon is not None:
@@ -91,7 +91,7 @@ def read_eval(path: Union[str, Path]) -> dict:
     for key in ("sequence", "agents", "ate"):
         if key not in doc:
             raise DataError(f"{path}: missing '{key}'")
-    if "keyframes" not in doc["ate"]:
-        raise DataError(f"{path}: the 'ate' section has no 'keyframes' entry")
+    if not isinstance(doc["ate"], dict) or not ({"keyframes", "frames"} & set(doc["ate"])):
+        raise DataError(f"{path}: the 'ate' section has neither a 'keyframes' nor a 'frames' entry")
     doc["source"] = str(path)
     return doc

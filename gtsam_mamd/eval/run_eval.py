@@ -100,7 +100,9 @@ def evaluate_run(run: Union[str, Path], out: Optional[Union[str, Path]] = None,
     r = open_run(run)
     names = list(r.agents)
     gts = ground_truths(r, data_root, gt)
-    ate = {"keyframes": evaluate_agents({n: (gts[n].trajectory, a.keyframes) for n, a in r.agents.items()})}
+    ate = {}
+    if all(len(a.keyframes.timestamps) for a in r.agents.values()):  # a localisation run has no keyframes
+        ate["keyframes"] = evaluate_agents({n: (gts[n].trajectory, a.keyframes) for n, a in r.agents.items()})
     if all(a.frames is not None for a in r.agents.values()):
         ate["frames"] = evaluate_agents({n: (gts[n].trajectory, a.frames) for n, a in r.agents.items()})
     notes = [f"left out {n}: {why}" for n, why in r.skipped.items()]

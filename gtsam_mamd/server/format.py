@@ -80,7 +80,8 @@ class Run:
 
     Attributes:
         url: the folder.
-        layout: ``"submap"`` or ``"fused"``.
+        layout: ``"submap"``, ``"fused"`` or ``"localization"`` (``agent --localize-only``: the
+            frames' poses in a map's frame; every agent's ``keyframes`` is empty).
         agents: name -> agent, in the run's order.
         map_xyz: (N, 3) map points in the run's frame, or None without ``map.ply``.
         map_labels: (N,) agent index of each point (into ``agents``' order), or None.
@@ -171,6 +172,10 @@ def open_run(url: Union[str, Path]) -> Run:
         if store.exists(MANIFEST):
             manifest = read_manifest(store.url)
             name = manifest.agent.name or Path(store.root).name
+            if manifest.localization:  # no keyframes and no map of its own: the frames' poses in the map's frame
+                none = Trajectory(np.zeros(0), np.zeros((0, 4, 4)), store.url_of(KEYFRAMES_TUM))
+                agent = RunAgent(name, none, _trajectory(store, TRAJECTORY_TUM, tmp), manifest)
+                return Run(store.url, "localization", {name: agent})
             frames = _trajectory(store, TRAJECTORY_TUM, tmp) if store.exists(TRAJECTORY_TUM) else None
             agent = RunAgent(name, _trajectory(store, KEYFRAMES_TUM, tmp), frames, manifest)
             xyz, _ = _map(store, tmp, 1)

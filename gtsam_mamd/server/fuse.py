@@ -213,6 +213,8 @@ def _summary(report: dict, out: str) -> str:
         lines.append(f"  joined map {join['parent']}: {len(join['old_agents'])} old agent(s) "
                      f"{'held fixed' if join['map_fixed'] else 'refined'}, {join['carried_edges']} old edges "
                      f"from its stored pairs")
+        if join["started_in_map"]:
+            lines.append(f"  started in the map (placed at the identity): {', '.join(join['started_in_map'])}")
     res = report["residuals"]
     lines.append(f"  graph cost {res['before']:.4g} -> {res['after']:.4g} ({res['rounds']} robust round(s))")
     t = report["timings"]

@@ -9,7 +9,9 @@ each old keyframe against the new agents alone. The old accepted edges are carri
 stored matches (the pair cache is filled from ``pairs/``), so no old pair is decoded again.
 
 The old agents of the map's first component keep the map's fused transforms; each new agent is
-placed by its alignment relative to them. The solve starts from the old fused poses exactly. With
+placed by its alignment relative to them, except an agent that started in this very map
+(``agent --map``; its manifest's ``map`` names the map's report checksum): its frame is the map's,
+so it is placed at the identity whatever the alignment estimated. The solve starts from the old fused poses exactly. With
 ``map_fixed`` every old keyframe of that component is held fixed in all 7 DOF (and edges between two
 of them, constant, are left out of the solve), so those poses come out bitwise unchanged; otherwise
 the whole graph is refined, with the gauge of a fresh fusion (the reference's first keyframe, at its
@@ -32,7 +34,7 @@ from gtsam_mamd.server.align import Alignment
 from gtsam_mamd.server.buffer import GlobalBuffer
 from gtsam_mamd.server.format import MAP_STATE, MapState
 from gtsam_mamd.server.loops import Candidate, PairCache
-from gtsam_mamd.server.map_state import absolute_url, load_pairs, open_map
+from gtsam_mamd.server.map_state import absolute_url, check_made_with, load_pairs, open_map
 from gtsam_mamd.submap.store import Store
 
 
@@ -54,6 +56,8 @@ class Join:
         self.map_fixed = self.state.final if map_fixed is None else bool(map_fixed)
         self.new: set[int] = set()
         self.anchored: set[int] = set()
+        #: new agents that started in this map (``agent --map``): their frame is the map's
+        self.known: set[int] = set()
 
     @property
     def parent(self) -> dict:
@@ -73,12 +77,7 @@ class Join:
             made_with: the run's prior, ``use_calib``, ``fix_scale`` and retrieval method (a new
                 submap of another image size than the map's is left out by the buffer, with the reason).
         """
-        where = Store(self.url).url_of(MAP_STATE)
-        for name, ours in made_with.items():
-            theirs = self.state.made_with.get(name)
-            if theirs != ours:
-                raise MapError(f"{where}: {name} is {theirs!r} in the map but {ours!r} in this run; join it with "
-                               f"the configuration it was made with")
+        check_made_with(self.state, self.url, made_with, "this run")
 
     def submap_urls(self, new_urls: Sequence[str]) -> list[str]:
         """The old map's submaps (in its order), then the new ones."""
@@ -100,6 +99,8 @@ class Join:
                                f"{s.agent!r}")
         n_old = len(self.state.submaps)
         self.new = {a.index for a in buf.agents[n_old:]}
+        self.known = {a.index for a in buf.agents[n_old:]
+                      if a.data.manifest.map is not None and a.data.manifest.map.report_sha256 == self.report_sha256}
         first = set(self.state.components[0]) if self.state.components else set()
         self.anchored = {a.index for a in buf.agents[:n_old] if a.name in first}
         for g, key in buf.key_of.items():
@@ -122,19 +123,35 @@ class Join:
         return list(out.values())
 
     def anchor(self, buf: GlobalBuffer, alignment: Alignment) -> Alignment:
-        """The alignment with the old agents of the map's first component at the map's fused transforms,
-        and every agent reached from them moved along with its parent in the spanning tree."""
-        if not self.anchored or alignment.shared_origin:
+        """The alignment with the old agents of the map's first component at the map's fused transforms
+        and the agents that started in the map (:attr:`known`) at the identity, and every other agent
+        of their components moved with them along the spanning tree (whose fits are relative). The
+        components holding a placed agent become one, the first."""
+        if alignment.shared_origin or not (self.anchored or self.known):
             return alignment
         T = dict(alignment.transforms)
-        fixed = {a for a in self.anchored if alignment.component[a] == 0}
-        for a in fixed:
-            T[a] = self.state.transforms[buf.agents[a].name]
+        placed = {a: self.state.transforms[buf.agents[a].name] for a in self.anchored if alignment.component[a] == 0}
+        placed.update({a: np.eye(4) for a in self.known})
+        T.update(placed)
         est = alignment.estimated
-        for p, c in alignment.tree:
-            if c not in fixed:
-                T[c] = T[p] @ sim3.inverse(est[p]) @ est[c]
-        return dataclasses.replace(alignment, transforms=T)
+        links = [(p, c) for p, c in alignment.tree] + [(c, p) for p, c in alignment.tree]
+        reached = set(placed)
+        grew = True
+        while grew:
+            grew = False
+            for p, c in links:
+                if p in reached and c not in reached:
+                    T[c] = T[p] @ sim3.inverse(est[p]) @ est[c]
+                    reached.add(c)
+                    grew = True
+        merged = {alignment.component[a] for a in reached} | {0}
+        if merged == {0}:
+            return dataclasses.replace(alignment, transforms=T)
+        first = [a for k, comp in enumerate(alignment.components) if k in merged for a in comp]
+        rest = [comp for k, comp in enumerate(alignment.components) if k not in merged]
+        components = [first] + rest
+        component = {a: k for k, comp in enumerate(components) for a in comp}
+        return dataclasses.replace(alignment, transforms=T, components=components, component=component)
 
     def old_gids(self, buf: GlobalBuffer, alignment: Alignment) -> list[int]:
         """The old keyframes in the map's frame: those of anchored agents still in the first component."""
@@ -173,4 +190,5 @@ class Join:
         return {"parent": self.parent["url"], "map_fixed": self.map_fixed,
                 "old_agents": [s.agent for s in self.state.submaps],
                 "new_agents": [buf.agents[a].name for a in sorted(self.new)],
+                "started_in_map": [buf.agents[a].name for a in sorted(self.known)],
                 "carried_edges": len(self.state.edges)}

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Mapping, Optional
 
 import numpy as np
 
@@ -76,6 +76,21 @@ def check_outputs(store: Store, report: dict) -> None:
             raise MapError(f"{store.url_of(rel)}: missing from the map")
         if sha256(store.read_bytes(rel)) != digest:
             raise MapError(f"{store.url_of(rel)}: checksum mismatch (the map's file was changed)")
+
+
+def check_made_with(state: MapState, url: str, made_with: Mapping[str, object], what: str) -> None:
+    """Raise MapError naming the field and the map's ``map.json`` when ``made_with`` differs from the map's.
+
+    Args:
+        made_with: :data:`~.format.MADE_WITH` fields of the run (a subset: those it knows).
+        what: the run, as the message names it ("this run", "the agent").
+    """
+    where = Store(url).url_of(MAP_STATE)
+    for name, ours in made_with.items():
+        theirs = state.made_with.get(name)
+        if theirs != ours:
+            raise MapError(f"{where}: {name} is {theirs!r} in the map but {ours!r} in {what}; run it with "
+                           f"the configuration the map was made with")
 
 
 def open_map(url: str) -> tuple[MapState, dict, str]:

@@ -20,6 +20,11 @@ A submap is a directory (local or any fsspec URL, e.g. ``s3://bucket/run/agent1`
     data-<id>/frames.npz     frame_index, timestamp, kf (F,), T_kf (F, 4, 4), status (F,) codes
     data-<id>/retrieval/     the agent's retrieval index (``retrieval.KeyframeIndex.save``)
 
+A localisation run (``agent --localize-only``, :attr:`Manifest.localization`) has the same
+manifest, with ``map.localize_only`` set and no payload, beside ``trajectory.txt`` (the placed
+frames, in the map's frame) and ``frames.npz`` (every frame's ``frame_index``, ``timestamp`` and
+``status``); it holds no keyframes and is never fused.
+
 Publishing is atomic: the payload goes to a fresh ``data-<id>/`` folder, then the manifest is
 written in one step (temporary file + rename locally; a single PUT on object stores) and the
 previous payload is deleted. A reader therefore sees either the old or the new submap, never a
@@ -57,10 +62,13 @@ MANIFEST = "manifest.json"
 KEYFRAMES_TUM = "keyframes.txt"
 TRAJECTORY_TUM = "trajectory.txt"
 MAP_PLY = "map.ply"
+#: A localisation run's (``agent --localize-only``) per-frame ``frame_index``, ``timestamp`` and ``status``.
+LOCALIZATION_FRAMES = "frames.npz"
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SUPPORTED_VERSIONS", "MANIFEST", "KEYFRAMES_TUM", "TRAJECTORY_TUM",
+           "LOCALIZATION_FRAMES",
            "MAP_PLY", "STATUS_CODES", "STATUS_NAMES", "PLY_CONF_THRESHOLD", "AgentInfo", "SequenceInfo", "PriorInfo",
-           "RunCounts", "FileEntry", "Manifest", "SubmapData", "sha256"]
+           "RunCounts", "MapOrigin", "FileEntry", "Manifest", "SubmapData", "sha256"]
 
 #: Confidence threshold of the exported point cloud (MASt3R-SLAM's viewer default).
 PLY_CONF_THRESHOLD = 1.5
@@ -114,6 +122,25 @@ class RunCounts:
     loop_edges: int = 0
     relocalisations: int = 0
     graph_solves: int = 0
+    #: frames placed in a map by its keyframes (``agent --map``), the first one and after each loss
+    placements: int = 0
+
+
+@dataclass
+class MapOrigin:
+    """The fused map an agent started in (``agent --map``): the agent's frame is the map's fused frame.
+
+    Attributes:
+        url: the map folder (absolute path or fsspec URL).
+        report_sha256: sha256 of the map's ``report.json`` (the map's identity: a join of this very
+            map places the agent at the identity, without an alignment search).
+        localize_only: the run only localised in the map (``--localize-only``): it holds no
+            keyframes, only the frames' poses in the map's frame.
+    """
+
+    url: str = ""
+    report_sha256: str = ""
+    localize_only: bool = False
 
 
 @dataclass
@@ -136,6 +163,7 @@ class Manifest:
         complete: the agent finished (False: a partial submap published on the way).
         timings: seconds per stage; ``wall_seconds`` in all, ``fps`` frames per second.
         payload: the ``data-<id>`` folder; ``files``: every published file by relative path.
+        map: the fused map the agent started in, or None (its own frame, that of its first camera).
     """
 
     agent: AgentInfo = field(default_factory=AgentInfo)
@@ -160,6 +188,12 @@ class Manifest:
     version: int = FORMAT_VERSION
     payload: Optional[str] = None
     files: dict[str, FileEntry] = field(default_factory=dict)
+    map: Optional[MapOrigin] = None
+
+    @property
+    def localization(self) -> bool:
+        """A localisation run (``agent --localize-only``): frame poses in a map, no keyframes."""
+        return self.map is not None and self.map.localize_only
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -129,6 +129,9 @@ def read_submap(url: Union[str, Path], load_index: bool = False, limits: Optiona
     limits = limits or ReaderLimits()
     store = Store(url)
     manifest = read_manifest(url)
+    if manifest.localization:
+        raise SubmapError(f"{store.url}: a localisation run (agent --localize-only in the map "
+                          f"{manifest.map.url}): it holds no keyframes to fuse")
     payload = manifest.payload
     if not isinstance(payload, str):
         raise SubmapError(f"{store.url}/{MANIFEST}: no payload folder")

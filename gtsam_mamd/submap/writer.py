@@ -14,8 +14,8 @@ import numpy as np
 from factors import sim3
 from gtsam_mamd.data.ply import ply_bytes
 from gtsam_mamd.data.tum import format_tum
-from gtsam_mamd.submap.format import (KEYFRAMES_TUM, MANIFEST, MAP_PLY, PLY_CONF_THRESHOLD, TRAJECTORY_TUM, FileEntry,
-                                      Manifest, SubmapData, sha256)
+from gtsam_mamd.submap.format import (KEYFRAMES_TUM, LOCALIZATION_FRAMES, MANIFEST, MAP_PLY, PLY_CONF_THRESHOLD,
+                                      TRAJECTORY_TUM, FileEntry, Manifest, SubmapData, sha256)
 from gtsam_mamd.submap.store import Store, npz_bytes
 
 
@@ -87,5 +87,31 @@ def write_submap(url: Union[str, Path], data: SubmapData) -> Manifest:
     for name in store.listdir():
         if name.startswith("data-") and name != payload_dir:
             store.remove(name)
+    return manifest
+
+
+def write_localization(url: Union[str, Path], manifest: Manifest, timestamps: np.ndarray,
+                       poses: np.ndarray, frames: dict[str, np.ndarray]) -> Manifest:
+    """Publish a localisation run (``agent --localize-only``) at ``url``: the placed frames' poses.
+
+    Args:
+        manifest: the run's manifest; its ``map`` names the map, with ``localize_only`` set.
+        timestamps: (P,) seconds of the frames placed in the map; ``poses``: (P, 4, 4) their
+            camera-to-world poses in the map's fused frame.
+        frames: every frame's ``frame_index``, ``timestamp`` and ``status`` code (F,), lost ones included.
+
+    ``trajectory.txt`` and ``frames.npz`` are written beside the manifest (no keyframes: the map is
+    not grown). The manifest is written last, as for a submap, so a reader sees the old run or the new one.
+    """
+    if manifest.map is None or not manifest.map.localize_only:
+        raise ValueError("write_localization: the manifest is not a localisation run's (map.localize_only)")
+    store = Store(url)
+    store.fs.makedirs(store.root, exist_ok=True)
+    files = {TRAJECTORY_TUM: format_tum(timestamps, poses).encode(), LOCALIZATION_FRAMES: npz_bytes(frames)}
+    for rel, blob in files.items():
+        store.write_bytes(rel, blob)
+    manifest = dataclasses.replace(manifest, payload=None,
+                                   files={rel: FileEntry(sha256(blob), len(blob)) for rel, blob in files.items()})
+    store.write_bytes(MANIFEST, manifest.to_json())
     return manifest
 

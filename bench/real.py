@@ -20,15 +20,17 @@ count, frame / keyframe ATE per agent and the fused joint ATE.
 
 ``--localize`` measures an agent that starts inside a map (``agent --map``) instead, on two splits
 of the clip: ``halves`` (the first half, frames 0-79, makes the map; the second half, 80-159,
-starts in it) and ``interleaved`` (the even frames make the map, the odd frames start in it: the
-same walk again, every image new, about 4.5 cm from the nearest map frame). The map is one agent
-fused alone; the other part then runs three ways side by side: alone (its own map and frame),
-mapping inside the map, and localising only in it (``--localize-only``). Per run: frames placed
-and lost, new keyframes, ms per frame, the SE(3) ATE on the placed frames under their own
-alignment and in the map's frame (under the map agent's alignment onto the ground truth, applied
-unchanged). The issue's goals for localising only: every frame placed or reported lost, 0 new
-keyframes, SE(3) ATE at most 2 cm. On the halves split the walk leaves what the first half saw
-after about frame 82, so most of the second half is rightly reported lost there.
+starts in it) and ``overlap`` (the registry's two agents: frames 0-99 make the map, frames 60-159
+start in it, 40 frames in common). The map is one agent fused alone; the other part then runs four
+ways side by side: alone (its own map and frame), mapping inside the map, localising only in it
+(``--localize-only``), and localising only under the lenient rule (``reloc.strict=false``: one
+retrieved keyframe passing suffices, against all of them). Per run: frames placed and lost, new
+keyframes, ms per frame, the SE(3) ATE on the placed frames under their own alignment and in the
+map's frame (under the map agent's alignment onto the ground truth, applied unchanged). The
+issue's goals for localising only: every frame placed or reported lost, 0 new keyframes, SE(3)
+ATE at most 2 cm. On the halves split the walk leaves what the first half saw after about frame
+82 (no retrieval hit above the minimum score from there on), so most of the second half is
+rightly reported lost.
 
     python bench/real.py --localize [--quick]
 """
@@ -149,8 +151,11 @@ def run_fusion(stage: dict, tmp: Path, tag: str, gts: dict, oracle: bool) -> dic
             "edges": edges, "fuse_s": fuse_s, "timings": res.report["timings"]}
 
 
-#: ``--localize``'s splits: (map part, part that starts in it), each as (start, stop, subsample) of the clip.
-SPLITS = {"halves": ((0, 80, 1), (80, 160, 1)), "interleaved": ((0, 160, 2), (1, 160, 2))}
+#: ``--localize``'s splits: (map part, part that starts in it), each as [start, stop) frames of the clip.
+SPLITS = {"halves": ((0, 80), (80, 160)), "overlap": ((0, 100), (60, 160))}
+#: ``--localize``'s runs of the second part: (starts in the map, localises only, extra overrides).
+LOCALIZE_RUNS = {"alone": (False, False, ()), "in map": (True, False, ()), "localize": (True, True, ()),
+                 "lenient": (True, True, ("reloc.strict=false",))}
 
 
 def _map_frame_ate(gt, est, T_align: np.ndarray) -> float:
@@ -176,8 +181,8 @@ def localize_bench(cfg_overrides: tuple, tmp: Path, split: str) -> dict:
     from gtsam_mamd.server.format import trajectory_file
     from gtsam_mamd.server.fuse import fuse
 
-    (a0, a1, stride), (b0, b1, _) = SPLITS[split]
-    cfg = load_config(overrides=cfg_overrides + (f"dataset.subsample={stride}",))
+    (a0, a1), (b0, b1) = SPLITS[split]
+    cfg = load_config(overrides=cfg_overrides)
     prior = make_prior("rgbd", device="cpu")
     clip = resolve_sequence(AGENTS[0])
     first = dataclasses.replace(clip, name="holo_first", start=a0, stop=a1)
@@ -191,11 +196,12 @@ def localize_bench(cfg_overrides: tuple, tmp: Path, split: str) -> dict:
     map_s = time.perf_counter() - t0
     T_align = ate(gt_first, Trajectory.read(map_dir / trajectory_file("holo_first")), "se3").T_align
     rows = {}
-    for tag, base, only in (("alone", None, False), ("in map", str(map_dir), False), ("localize", str(map_dir), True)):
+    for tag, (in_map, only, extra) in LOCALIZE_RUNS.items():
+        run_cfg = load_config(overrides=cfg_overrides + extra)
         t0 = time.perf_counter()
         try:
-            run = run_agent(second, tmp / tag, prior, cfg, progress=False,
-                            base=None if base is None else load_base_map(base, prior, cfg), localize_only=only)
+            run = run_agent(second, tmp / tag, prior, run_cfg, progress=False,
+                            base=load_base_map(str(map_dir), prior, run_cfg) if in_map else None, localize_only=only)
         except MapError as exc:  # mapping in the map, and no frame could be placed: nothing published
             print(f"{split} / {tag}: {exc}")
             continue
@@ -207,7 +213,7 @@ def localize_bench(cfg_overrides: tuple, tmp: Path, split: str) -> dict:
         if c.tracked >= 3:  # an alignment needs three poses
             est = Trajectory.read(tmp / tag / "trajectory.txt")
             rows[tag]["ate_se3_m"] = ate(gt_second, est, "se3").stats.rmse
-            rows[tag]["map_frame_m"] = None if base is None else _map_frame_ate(gt_second, est, T_align)
+            rows[tag]["map_frame_m"] = _map_frame_ate(gt_second, est, T_align) if in_map else None
     return {"map_s": map_s, "rows": rows, "split": split}
 
 
@@ -218,9 +224,8 @@ def print_localize(size: int, info: dict, results: list[dict]) -> None:
 
     print(f"\nHoloLens clip, rgbd prior, img_size {size}, 1 torch thread on {info['cpu']}; ATE in cm")
     for res in results:
-        (a0, a1, st), (b0, b1, _) = SPLITS[res["split"]]
-        print(f"{res['split']}: frames {b0}-{b1 - 1} step {st} in a map of frames {a0}-{a1 - 1} step {st} "
-              f"(made in {res['map_s']:.0f} s)")
+        (a0, a1), (b0, b1) = SPLITS[res["split"]]
+        print(f"{res['split']}: frames {b0}-{b1 - 1} in a map of frames {a0}-{a1 - 1} (made in {res['map_s']:.0f} s)")
         print(f"{'run':>9} {'placed':>6} {'lost':>4} {'new KF':>6} {'ms/frame':>8} {'SE(3) own':>9} {'map frame':>9}")
         for tag, r in res["rows"].items():
             print(f"{tag:>9} {r['placed']:>6} {r['lost']:>4} {r['new_keyframes']:>6} {r['ms_per_frame']:>8.1f} "

@@ -102,7 +102,8 @@ def build_manifest(slam: AgentSLAM, spec: SequenceSpec, sequence_len: int, prior
                          keyframes=0 if slam.localize_only else len(slam.keyframes),
                          edges=len(slam.edges), loop_candidates=slam.stats.loop_candidates,
                          loop_edges=slam.stats.loop_edges, relocalisations=slam.stats.relocalisations,
-                         graph_solves=slam.stats.solves, placements=slam.stats.placements),
+                         graph_solves=slam.stats.solves, placements=slam.stats.placements,
+                         map_edges=slam.stats.map_edges),
         timings=timings, wall_seconds=round(wall, 3), fps=round(n / wall, 3) if wall > 0 else None,
         fps_excluding_network=round(n / (wall - network), 3) if wall - network > 0 else None,
         messages=list(slam.stats.messages), map=slam.map_origin)

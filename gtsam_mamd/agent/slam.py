@@ -26,7 +26,9 @@ docs/fidelity.md), single-threaded and deterministic:
   of INIT, each frame is matched against the map keyframes that retrieval proposes, by the same rule
   as RELOC, until one passes; its pose is then solved against those keyframes, held fixed, so the
   agent lives in the map's fused frame. Mapping, the placed frame becomes keyframe 0 at that pose
-  (the gauge) and the agent goes on as above. With ``localize_only`` the map keyframes are the
+  (the gauge) and the agent goes on as above, except that each new keyframe also gets loop edges
+  from the map keyframes that retrieval proposes, and every solve holds those map keyframes fixed,
+  so that the agent's map stays in the map's frame instead of drifting from it. With ``localize_only`` the map keyframes are the
   agent's keyframes: frames are tracked against them without fusing, the reference switches between
   them as under ``keyframe_rule: reuse``, no keyframe is added, no graph solved, and a lost frame
   goes back to PLACE. A frame that cannot be placed is reported lost.
@@ -62,6 +64,10 @@ from gtsam_mamd.prior.retrieval_method import announce, choose
 from gtsam_mamd.submap.format import MapOrigin
 from gtsam_mamd.timing import StageTimer
 from retrieval import AsmkIndex, KeyframeIndex
+
+
+#: Graph node id of map keyframe 0 while mapping in a map (map keyframe m is node ``MAP_NODE0 + m``).
+MAP_NODE0 = 1 << 32
 
 
 class Mode(Enum):
@@ -106,6 +112,8 @@ class AgentStats:
     reuses: int = 0
     #: frames placed in the base map (the first one, and each after a loss with ``localize_only``)
     placements: int = 0
+    #: loop edges from map keyframes to the agent's own, mapping in a map
+    map_edges: int = 0
     solves: int = 0
     full_solves: int = 0
     #: tracked frames whose pose solve needed damping (an ill-conditioned, not a lost, frame)
@@ -165,6 +173,9 @@ class AgentSLAM:
         #: the map until the agent is placed in it (kept with ``localize_only``: its keyframes are the agent's)
         self.base = base
         self._map_index: Optional[KeyframeIndex | AsmkIndex] = None
+        #: mapping in a map, once placed: node id -> map keyframe (held fixed), and their loop edges to ours
+        self._map_nodes: dict[int, Keyframe] = {}
+        self._map_edges: list[Edge] = []
         if base is not None:
             self.mode = Mode.PLACE
             for kf in base.keyframes:
@@ -352,7 +363,9 @@ class AgentSLAM:
             return FrameRecord(frame.index, frame.timestamp, self._ref, T_kf, FrameStatus.RELOCALISED)
         kf = self._add_keyframe(frame, T_wf, probe.pointmap)
         self.index = self._index_add(kf, self.index)
-        self.base, self._map_index = None, None
+        self._map_nodes = {MAP_NODE0 + k.id: Keyframe(MAP_NODE0 + k.id, k.frame, k.T_wc, k.pointmap)
+                           for k in base.keyframes}
+        self.base = None
         return FrameRecord(frame.index, frame.timestamp, kf.id, np.eye(4), FrameStatus.KEYFRAME)
 
     def _relocalise(self, frame: Frame) -> FrameRecord:
@@ -415,7 +428,25 @@ class AgentSLAM:
             accepted = [e for e in loops if e.match_frac >= self.cfg.local_opt.min_match_frac]
             self.stats.loop_edges += len(accepted)
             self._add_loops(accepted)
+        self._link_map(kf)
         self._solve()
+
+    def _link_map(self, kf: Keyframe) -> None:
+        """Mapping in a map: loop edges from the map keyframes that retrieval proposes for ``kf`` to it,
+        kept when they reach ``local_opt.min_match_frac`` (the solves hold those map keyframes fixed)."""
+        if not self._map_nodes:
+            return
+        with self.timer.stage("prior"):
+            enc = self.prior.encode(kf.frame)
+        with self.timer.stage("retrieval"):
+            hits = self._map_index.query(enc.retrieval, k=self.cfg.retrieval.k, min_score=self._min_score,
+                                         agents=[self.agent_id])
+        if not hits:
+            return
+        edges = self._match([self._map_nodes[MAP_NODE0 + h.keyframe_id] for h in hits], kf, EdgeKind.LOOP, None)
+        kept = [e for e in edges if e.match_frac >= self.cfg.local_opt.min_match_frac]
+        self._map_edges.extend(kept)
+        self.stats.map_edges += len(kept)
 
     def _add_loops(self, loops: list[Edge]) -> None:
         """Add loop edges; then every keyframe they touch keeps its ``local_opt.max_loop_edges``
@@ -439,7 +470,8 @@ class AgentSLAM:
         With ``local_opt.window`` W > 0, only the last W keyframes and their loop neighbours are
         free and the keyframes they connect to fixed (:func:`local_window`), except every
         ``local_opt.full_every`` keyframes, when ``full``, or while the graph has at most W
-        keyframes: then the whole graph is solved.
+        keyframes: then the whole graph is solved. Mapping in a map, the loop edges from map keyframes
+        to the free keyframes join the solve, those map keyframes held fixed.
         """
         opt = self.cfg.local_opt
         n = len(self.keyframes)
@@ -458,9 +490,13 @@ class AgentSLAM:
                     nodes = [self.keyframes[i] for i in sorted(free | fixed)]
             self.payloads.require(k.id for k in nodes)
             self.payloads.require_edges(edges)
-            sol = optimize_keyframes({kf.id: kf for kf in nodes}, edges, fixed, opt, self.residual)
+            free = {k.id for k in nodes} - set(fixed)
+            links = [e for e in self._map_edges if e.j in free]
+            held = set(fixed) | {e.i for e in links}
+            sol = optimize_keyframes({**{kf.id: kf for kf in nodes}, **{e.i: self._map_nodes[e.i] for e in links}},
+                                     edges + links, held, opt, self.residual)
         for node, T in sol.poses.items():
-            if node not in fixed:
+            if node not in held:
                 self.keyframes[node].T_wc = T
         self.stats.solves += 1
         self.stats.full_solves += int(full)

@@ -124,6 +124,8 @@ class RunCounts:
     graph_solves: int = 0
     #: frames placed in a map by its keyframes (``agent --map``), the first one and after each loss
     placements: int = 0
+    #: loop edges from the map's keyframes to the agent's own, mapping in a map (not published: the server finds its own)
+    map_edges: int = 0
 
 
 @dataclass

@@ -2,7 +2,8 @@
 
 Agents 1 and 2 are fused into map A. Agent 3 starts where A has not been: its first frames cannot
 be placed and are reported lost; once it enters A's part of the room it is placed by A's
-keyframes. Mapping, it publishes a submap in A's frame, which a join of A places at the identity.
+keyframes. Mapping, it publishes a submap in A's frame (its keyframes tied to A's, held fixed),
+which a join of A places at the identity.
 Localising only, it adds no keyframe and its frames' poses are in A's frame. Every pose is judged
 in A's frame: one Sim(3) of A's trajectories onto the ground truth, applied unchanged.
 """
@@ -96,7 +97,8 @@ def test_agent_in_a_map_publishes_in_its_frame(mapping, map_a, synth_root, to_ma
     err = _errors(Trajectory.read(out / TRAJECTORY_TUM), _gt(synth_root, NEW), to_map)
     assert len(err) == m.counts.tracked
     assert err[0] <= 0.03, f"the placed frame is {100 * err[0]:.2f} cm off in A's frame"
-    assert np.sqrt(np.mean(err ** 2)) <= 0.08  # its own map, anchored once, drifts from A's until fused
+    assert m.counts.map_edges > 0  # A's keyframes, held fixed, keep the agent's map in A's frame
+    assert np.sqrt(np.mean(err ** 2)) <= 0.02, f"{100 * np.sqrt(np.mean(err ** 2)):.2f} cm in A's frame"
 
 
 def test_join_places_an_agent_that_started_in_the_map(mapping, map_a, synth_root, to_map, cfg, prior, tmp_path):

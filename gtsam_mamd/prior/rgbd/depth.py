@@ -78,10 +78,10 @@ def depth_masks(depth: np.ndarray, noise: DepthNoise) -> tuple[np.ndarray, np.nd
     return z, valid, edge
 
 
-def depth_view(frame: Frame, noise: DepthNoise, device: Optional[torch.device | str] = None) -> DepthView:
-    """The frame's measured pointmap ``X`` (its camera's back-projection) with ``C`` and ``Q``, on ``device``."""
-    z, valid, edge = depth_masks(frame_depth(frame), noise)
-    X = frame.camera.backproject(z)
+def depth_view(X: np.ndarray, z: np.ndarray, valid: np.ndarray, edge: np.ndarray, noise: DepthNoise,
+               device: Optional[torch.device | str] = None) -> DepthView:
+    """The measured pointmap ``X`` (H, W, 3) float32 (the camera's back-projection of the depth ``z``
+    with its masks, :func:`depth_masks`) with its ``C`` and ``Q``, on ``device``."""
     C = noise.C_floor + (noise.C_max - noise.C_floor) * noise.a / noise.sigma(z.astype(np.float64))
     C = C.astype(np.float32)
     Q = np.where(valid, np.where(edge, noise.Q_edge, C), noise.Q_invalid).astype(np.float32)

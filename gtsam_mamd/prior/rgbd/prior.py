@@ -15,7 +15,8 @@ from gtsam_mamd.config import DenseAlignParams, DepthNoise, RegistrationParams
 from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.prior.base import Encoding, PairPrediction, PointmapPrior, PriorCapabilities
-from gtsam_mamd.prior.rgbd.depth import DepthView, depth_view, projective_descriptors
+from gtsam_mamd.prior.rgbd.depth import DepthView, projective_descriptors
+from gtsam_mamd.prior.rgbd.measured import Measured, MeasuredCache
 from gtsam_mamd.prior.rgbd.odometry import consistency, dense_refine, odometry_option
 from gtsam_mamd.prior.rgbd.registration import Registration, checked_encoding, register_encodings, sift_encoding
 
@@ -53,10 +54,16 @@ class RGBDPrior(PointmapPrior):
         #: the last feature registration, ``((frame_i, frame_j), result)``: the tracker's rounds re-ask for it
         self._last_registration: Optional[tuple[tuple[Frame, Frame], Optional[Registration]]] = None
         self._odometry = odometry_option(noise, dense)
+        self._measured = MeasuredCache(noise, self.device)
+
+    def measured(self, frame: Frame) -> Measured:
+        """The frame's measurements (depth masks, points, grey levels, Open3D image), computed once per frame."""
+        return self._measured.get(frame)
 
     def view(self, frame: Frame) -> DepthView:
-        """The frame's measured pointmap ``X`` (its camera's back-projection) with ``C`` and ``Q``."""
-        return depth_view(frame, self.noise, self.device)
+        """The frame's measured pointmap ``X`` (its camera's back-projection) with ``C`` and ``Q`` (shared
+        tensors of the frame's cached measurements: not to be written to)."""
+        return self.measured(frame).view
 
     # ------------------------------------------------------------------ encoding
     def _encode(self, frame: Frame) -> Encoding:
@@ -79,13 +86,17 @@ class RGBDPrior(PointmapPrior):
 
     def refine(self, frame_i: Frame, frame_j: Frame, T_ij: np.ndarray) -> Optional[np.ndarray]:
         """Dense RGB-D alignment of camera j in camera i from the guess ``T_ij`` (4, 4), or None
-        (see :func:`~gtsam_mamd.prior.rgbd.odometry.dense_refine`)."""
-        return dense_refine(frame_i, frame_j, T_ij, self.noise, self.dense, self._odometry)
+        (see :func:`~gtsam_mamd.prior.rgbd.odometry.dense_refine`); None also when the two frames' cameras differ."""
+        if frame_i.camera != frame_j.camera:
+            return None
+        return dense_refine(self.measured(frame_i), self.measured(frame_j), frame_i.camera, T_ij, self.dense,
+                            self._odometry)
 
     def consistency(self, frame_i: Frame, frame_j: Frame, T_ij: np.ndarray) -> float:
         """Fraction of frame j's valid pixels that frame i confirms at the pose ``T_ij`` (4, 4)
         (see :func:`~gtsam_mamd.prior.rgbd.odometry.consistency`)."""
-        return consistency(frame_i, frame_j, T_ij, self.noise, self.dense)
+        return consistency(self.measured(frame_i), self.measured(frame_j), frame_i.camera, T_ij, self.noise,
+                           self.dense)
 
     def relative_pose(self, frame_i: Frame, frame_j: Frame, T_ij: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
         """The (4, 4) pose of camera j in camera i that :meth:`pair` uses, or None (no pose found).
@@ -125,22 +136,24 @@ class RGBDPrior(PointmapPrior):
     # ------------------------------------------------------------------ predictions
     def mono(self, frame: Frame) -> tuple[torch.Tensor, torch.Tensor]:
         v = self.view(frame)
-        return v.X, v.C
+        return v.X.clone(), v.C.clone()
 
-    def _predict(self, v_i: DepthView, v_j: DepthView, T_ij: Optional[np.ndarray], camera_i: Camera
+    def _predict(self, m_i: Measured, m_j: Measured, T_ij: Optional[np.ndarray], camera_i: Camera
                  ) -> PairPrediction:
-        """The pair (i, j) in camera i; ``T_ij`` None: registration failed, so nothing may match."""
-        D_ii = projective_descriptors(v_i.X, camera_i)
+        """The pair (i, j) in camera i from the two frames' measurements (fresh tensors, never the cached
+        ones); ``T_ij`` None: registration failed, so nothing may match."""
+        v_i, v_j = m_i.view, m_j.view
+        X_ii, C_ii, D_ii, Q_ii = v_i.X.clone(), v_i.C.clone(), m_i.D.clone(), v_i.Q.clone()
         if T_ij is None:
-            return PairPrediction(v_i.X, v_i.C, D_ii, v_i.Q, v_j.X, torch.ones_like(v_j.C), D_ii,
-                                       torch.full_like(v_j.Q, self.noise.Q_invalid))
+            return PairPrediction(X_ii, C_ii, D_ii, Q_ii, v_j.X.clone(), torch.ones_like(v_j.C), D_ii.clone(),
+                                  torch.full_like(v_j.Q, self.noise.Q_invalid))
         X_ji = sim3.act(T_ij, v_j.X)
-        return PairPrediction(v_i.X, v_i.C, D_ii, v_i.Q, X_ji, v_j.C, projective_descriptors(X_ji, camera_i),
-                                   v_j.Q, T_ij=T_ij)
+        return PairPrediction(X_ii, C_ii, D_ii, Q_ii, X_ji, v_j.C.clone(), projective_descriptors(X_ji, camera_i),
+                              v_j.Q.clone(), T_ij=T_ij)
 
     def pair(self, frame_i: Frame, frame_j: Frame, T_ij: Optional[np.ndarray] = None) -> PairPrediction:
         T = self.relative_pose(frame_i, frame_j, T_ij)
-        return self._predict(self.view(frame_i), self.view(frame_j), T, frame_i.camera)
+        return self._predict(self.measured(frame_i), self.measured(frame_j), T, frame_i.camera)
 
     def pairs_symmetric(self, pairs: Sequence[tuple[Frame, Frame]],
                         T_ij: Optional[Sequence[Optional[np.ndarray]]] = None
@@ -150,7 +163,7 @@ class RGBDPrior(PointmapPrior):
         out = []
         for (fi, fj), T in zip(pairs, guesses):
             T = self.relative_pose(fi, fj, T)
-            v_i, v_j = self.view(fi), self.view(fj)
-            out.append((self._predict(v_i, v_j, T, fi.camera),
-                        self._predict(v_j, v_i, None if T is None else sim3.inverse(T), fj.camera)))
+            m_i, m_j = self.measured(fi), self.measured(fj)
+            out.append((self._predict(m_i, m_j, T, fi.camera),
+                        self._predict(m_j, m_i, None if T is None else sim3.inverse(T), fj.camera)))
         return out

@@ -135,25 +135,33 @@ def run_fusion(stage: dict, tmp: Path, tag: str, gts: dict, oracle: bool) -> dic
             "edges": edges, "fuse_s": fuse_s, "timings": res.report["timings"]}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="img_size 160 instead of 256")
-    ap.add_argument("--sweep", action="store_true", help="also sweep tracking.match_frac_thresh")
-    args = ap.parse_args()
+def holo_setup(quick: bool) -> tuple[dict, int, tuple[str, ...]]:
+    """The HoloLens benches' start: the clip checked, one torch thread, the machine printed; returns the
+    machine, the image size (160 with ``quick``, else 256) and the benches' configuration overrides."""
     import torch
 
-    from gtsam_mamd.config import load_config
-    from gtsam_mamd.data.registry import find_shared_data_root, open_sequence, resolve_sequence
-    from gtsam_mamd.eval.ate import Trajectory
+    from gtsam_mamd.data.registry import find_shared_data_root
 
     clip = find_shared_data_root()[0] / "hololens_000"
     if not (clip / "images").is_dir():
         sys.exit(f"the HoloLens clip is not at {clip}: set $MAMD_SHARED_DATA to the folder that holds hololens_000")
     torch.set_num_threads(1)
     info = print_machine()
-    size = 160 if args.quick else 256
-    base = (f"dataset.img_size={size}", "local_opt.pixel_stride=8", "matching.radius=1", "matching.dilation_max=1",
-            "prior.name=rgbd")
+    size = 160 if quick else 256
+    return info, size, (f"dataset.img_size={size}", "local_opt.pixel_stride=8", "matching.radius=1",
+                        "matching.dilation_max=1", "prior.name=rgbd")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="img_size 160 instead of 256")
+    ap.add_argument("--sweep", action="store_true", help="also sweep tracking.match_frac_thresh")
+    args = ap.parse_args()
+    from gtsam_mamd.config import load_config
+    from gtsam_mamd.data.registry import open_sequence, resolve_sequence
+    from gtsam_mamd.eval.ate import Trajectory
+
+    info, size, base = holo_setup(args.quick)
     dataset = load_config(overrides=base).dataset
     gts = {a: Trajectory(*open_sequence(resolve_sequence(a), dataset).gt_trajectory(), "gt") for a in AGENTS}
     results: dict[str, dict] = {}

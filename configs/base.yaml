@@ -90,7 +90,7 @@ tracking:
   depth_eps: 1.0e-6
   filtering_mode: weighted_pointmap
   filtering_score: median  # median | mean (best_score mode only)
-  reassoc_iters: 4
+  reassoc_iters: 1  # rgbd: later rounds re-align the pair and end at the same pose (docs/benchmarks.md)
   keyframe_rule: new  # new (MASt3R-SLAM: always a new keyframe) | reuse (first a nearby existing one)
   reuse_radius: 1.5  # reuse: candidates within this many times max(distance to the reference, median spacing) ...
   reuse_angle: 45.0  # ... and this many degrees of viewing direction ...

@@ -48,8 +48,10 @@ class TrackingConfig:
     filtering_mode: FilteringMode = "weighted_pointmap"
     #: ``best_score``'s score of a pointmap: ``median`` or ``mean`` of its confidences.
     filtering_score: str = "median"
-    #: Re-matching rounds for priors whose cross-view prediction depends on the pose guess (rgbd).
-    reassoc_iters: int = 4
+    #: Re-matching rounds for priors whose cross-view prediction depends on the pose guess (rgbd). One:
+    #: the rgbd prior aligns the pair itself, and a later round, which aligns it again from the solved
+    #: pose, ends at the same pose (holo_agent1: the same ATE, at 1.3 alignments per frame instead of 1).
+    reassoc_iters: int = 1
     #: ``new``: a new keyframe whenever the overlap falls (MASt3R-SLAM); ``reuse``: first switch to the
     #: best nearby keyframe (proposed by retrieval and the covisibility graph) that passes the same
     #: test. Default from ``bench/agent.py --long --quick`` (480 frames of revisits): ``reuse`` keeps 13

@@ -23,6 +23,11 @@ returns the pose it placed ``X_kf`` with (``pred.T_ij``, its own checked alignme
 from that pose; a solve that ends more than :data:`MAX_PRIOR_DEV_T` / :data:`MAX_PRIOR_DEV_R`
 away from it (a runaway on badly conditioned matches) is replaced by it, and one that ends within
 :data:`PRIOR_AGREE_TOL` of it needs no further round (the matches came from the same pose).
+One round is the default (``tracking.reassoc_iters: 1``), because with such a prior a later round
+adds nothing but cost (measured on ``holo_agent1`` at 256 px, docs/benchmarks.md): re-aligning
+from the solved pose converges back to the first alignment (frame ATE 1.61 cm with one round and
+with four, the trajectories within 2.1 mm), and placing the pair at the solved pose without
+re-aligning drifts (1.63 cm; 5.6 mm against 0.7 mm on a synthetic frame with 1 % depth noise).
 
 Why the solve is held near the prior's pose (measured, issue 28): such a prior's matches are made
 *from* the pose (``X_kf`` is the keyframe's depth moved by it), so re-associating and solving is a

@@ -159,3 +159,38 @@ def test_solve_pose_with_fixed_scale_is_an_se3_solve():
     scaled = ray_residual_fn(1.02 * X_k, X_f, sqrt_q, 0.003, 0.01)
     assert sim3.scale(solve_pose(scaled, np.eye(4), 1.345, dtype=torch.float64, fix_scale=True).T) == 1.0
     assert abs(sim3.scale(solve_pose(scaled, np.eye(4), 1.345, dtype=torch.float64).T) - 1.02) < 1e-3
+
+
+
+def test_one_round_of_a_self_aligning_prior_ends_where_the_realigned_rounds_do():
+    """The rgbd prior aligns the pair itself and tracking's solve is held near that alignment, so a
+    second round, which aligns again from the solved pose, converges back to about the same pose
+    (``tracking.reassoc_iters: 1``, see configs/base.yaml). The frame's depth carries 1 % noise, so
+    that the solve does not land on the prior's own pose and four rounds take more than one."""
+    from dataclasses import replace
+
+    from gtsam_mamd.prior.rgbd import RGBDPrior
+
+    cfg = load_config()
+    f_k, f_f = frame(KF), frame(2)
+    rng = np.random.default_rng(0)
+    f_f = replace(f_f, depth=(f_f.depth * (1.0 + 0.01 * rng.standard_normal(f_f.depth.shape))).astype(np.float32))
+    G = sim3.relative(f_k.T_wc_gt, f_f.T_wc_gt)
+    guess = f_k.T_wc_gt @ G @ sim3.make(sim3.exp(np.array([0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0]))[:3, :3],
+                                        [0.01, 0.0, 0.0])
+    poses, rounds = {}, {}
+    for iters in (1, 4):
+        prior = RGBDPrior("cpu")
+        tracker = FrameTracker(prior, replace(cfg.tracking, reassoc_iters=iters), cfg.matching,
+                               ResidualModel.resolve(cfg, prior))
+        X, C = prior.mono(f_k)
+        res = tracker.track(f_f, Keyframe(0, f_k, f_k.T_wc_gt.copy(), CanonicalPointmap.first(X, C)), guess,
+                            fuse=False)
+        assert res.ok, res.reason
+        rounds[iters] = tracker.timer.calls["prior"]
+        assert rotation_error(res.T_kf, G) < np.radians(0.2)  # measured: 0.07 deg, 0.7 mm either way
+        assert np.linalg.norm(res.T_kf[:3, 3] - G[:3, 3]) < 0.002
+        poses[iters] = res.T_kf
+    assert rounds[1] == 1 < rounds[4]
+    assert rotation_error(poses[1], poses[4]) < np.radians(0.05)
+    assert np.linalg.norm(poses[1][:3, 3] - poses[4][:3, 3]) < 0.0005

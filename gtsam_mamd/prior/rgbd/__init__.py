@@ -32,9 +32,10 @@ MASt3R's (``C >= 1``; matches need ``Q > Q_conf = 1.5``, the PLY export ``C > 1.
 - invalid pixels (0, NaN, out of range): ``C = 1``, ``Q = Q_invalid = 0.1``, the point placed
   :data:`FAR_DEPTH` along its ray so that no NaN or inf ever leaves the prior.
 
-Modules: :mod:`.depth` (the depth view and its confidences), :mod:`.registration` (SIFT features and
-the RANSAC registration), :mod:`.odometry` (the dense alignment and the consistency score) and
-:mod:`.prior` (:class:`RGBDPrior`, which chooses among the pose hypotheses and predicts the pairs).
+Modules: :mod:`.depth` (the depth view and its confidences), :mod:`.measured` (a frame's measurements,
+made once per frame), :mod:`.registration` (SIFT features and the RANSAC registration),
+:mod:`.odometry` (the dense alignment and the consistency score) and :mod:`.prior`
+(:class:`RGBDPrior`, which chooses among the pose hypotheses and predicts the pairs).
 
 A match's confidence is the geometric mean ``sqrt(Q_a Q_b)`` of its two pixels, so
 ``Q_edge C_max < Q_conf^2`` guarantees that no match touching an edge or a hole is ever used.

@@ -12,10 +12,13 @@ paths track each frame in turn, so that the load of a shared machine hits them a
 - ``cached``: the same rounds, the measurements cached per frame;
 - ``new``: the default, one round (``tracking.reassoc_iters: 1``), the measurements cached.
 
-Per path and tracked frame: the prior's ms split into the frames' measurements, Open3D's dense
-alignment, the consistency scores and the prediction, and the tracker's matching and solve; the
-rounds; and the pose error of each path against the ground truth and against ``old``. The last
-line is one JSON object of the headline figures.
+Per path and tracked frame: the prior's mean ms, then the median ms of each stage (a shared
+machine preempts some frames): the prior, split into the frames' measurements, Open3D's dense
+alignment, the consistency scores, the feature registration (SIFT and RANSAC, tried when the
+aligned guess is confirmed by less than ``dense.good_consistency``; nested stages count in both)
+and the prediction, and the tracker's matching and solve; the rounds; and the pose error of each
+path against the ground truth and against ``old``. The last line is one JSON object of the
+headline figures.
 
     python bench/rgbd_prior.py [--quick] [--frames N] [--kf-every K]
 """
@@ -40,7 +43,8 @@ PATHS = ("old", "cached", "new")
 #: ``tracking.reassoc_iters`` of each path.
 ROUNDS = {"old": 4, "cached": 4, "new": 1}
 #: The prior's own stages, timed by wrapping its methods (``measured`` includes its cache hits).
-PRIOR_STAGES = {"measured": "measure", "refine": "dense", "consistency": "consistency", "_predict": "predict"}
+PRIOR_STAGES = {"measured": "measure", "refine": "dense", "consistency": "consistency", "_predict": "predict",
+                "register": "register"}
 
 
 def timed(fn: Callable, timer, label: str) -> Callable:
@@ -108,10 +112,11 @@ def main() -> None:
             break
     H, W = frames[0].shape
     print(f"holo_agent1, {len(frames)} frames at {W}x{H}, a keyframe every {args.kf_every}, load average "
-          f"{os.getloadavg()[0]:.2f}")
+          f"{os.getloadavg()[0]:.2f}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')} (libgomp's "
+          f"spinning threads, numba's among them, slow every stage of a loaded 2-core machine; see bench/frontend.py)")
 
     rows = {p: {"ms": [], "rounds": [], "err": [], "T": []} for p in PATHS}
-    stages = ("prior", "measure", "dense", "consistency", "predict", "matching", "tracking")
+    stages = ("prior", "measure", "dense", "consistency", "register", "predict", "matching", "tracking")
     paths = {}
     for f in frames:
         if f.index % args.kf_every == 0:
@@ -136,34 +141,41 @@ def main() -> None:
             r["T"].append(res.T_kf)
 
     n = len(rows["new"]["ms"])
-    print(f"\n{n} tracked frames; ms per tracked frame (mean), rounds per frame, pose error against the ground "
-          f"truth (median / max), and the largest difference from 'old'")
-    head = f"{'path':9s}" + "".join(f"{k:>12s}" for k in stages + ("wall",)) + f"{'rounds':>8s}" \
+    print(f"\n{n} tracked frames; ms per tracked frame (the prior's mean, then the median of each stage: a shared "
+          f"machine preempts some frames), rounds per frame, pose error against the ground truth (median / max), "
+          f"and the largest difference from 'old'")
+    head = f"{'path':9s}" + "".join(f"{k:>12s}" for k in ("prior mean",) + stages + ("wall",)) + f"{'rounds':>8s}" \
         + f"{'err mm':>14s}{'err deg':>14s}{'vs old':>16s}"
     print(head)
     summary = {}
     for p in PATHS:
         r = rows[p]
-        ms = {k: float(np.mean([m[k] for m in r["ms"]])) for k in stages + ("wall",)}
+        ms = {k: float(np.median([m[k] for m in r["ms"]])) for k in stages + ("wall",)}
+        ms["prior_mean"] = float(np.mean([m["prior"] for m in r["ms"]]))
+        registered = [m["register"] for m in r["ms"] if m["register"] > 0.0]
         err = np.array(r["err"])
         diff = [pose_error(T, G) for T, G in zip(r["T"], rows["old"]["T"])]
         dt, dr = max(d[0] for d in diff), max(d[1] for d in diff)
-        print(f"{p:9s}" + "".join(f"{ms[k]:12.1f}" for k in stages + ("wall",))
+        print(f"{p:9s}" + "".join(f"{ms[k]:12.1f}" for k in ("prior_mean",) + stages + ("wall",))
               + f"{np.mean(r['rounds']):8.2f}"
               + f"{np.median(err[:, 0]):7.2f}/{err[:, 0].max():6.2f}{np.median(err[:, 1]):7.3f}/{err[:, 1].max():6.3f}"
               + f"{dt:8.2f}mm {dr:5.3f}d")
-        summary[p] = {"prior_ms": round(ms["prior"], 1), "dense_ms": round(ms["dense"], 1),
-                      "consistency_ms": round(ms["consistency"], 1), "measure_ms": round(ms["measure"], 1),
-                      "predict_ms": round(ms["predict"], 1), "wall_ms": round(ms["wall"], 1),
+        summary[p] = {f"{k}_ms": round(ms[k], 1) for k in ("prior_mean",) + stages + ("wall",)} | {
                       "rounds": round(float(np.mean(r["rounds"])), 2),
                       "err_mm_median": round(float(np.median(err[:, 0])), 3),
                       "err_deg_median": round(float(np.median(err[:, 1])), 4),
-                      "vs_old_mm_max": round(dt, 3), "vs_old_deg_max": round(dr, 4)}
-    ratio = summary["old"]["prior_ms"] / max(summary["new"]["prior_ms"], 1e-9)
-    print(f"\nthe prior per tracked frame: {summary['old']['prior_ms']:.1f} ms (old) -> "
-          f"{summary['cached']['prior_ms']:.1f} ms (cached) -> {summary['new']['prior_ms']:.1f} ms (new), "
-          f"{ratio:.1f}x; load average {os.getloadavg()[0]:.2f}")
+                      "vs_old_mm_max": round(dt, 3), "vs_old_deg_max": round(dr, 4),
+                      "registered_frames": len(registered),
+                      "register_ms_when_tried": round(float(np.median(registered)), 1) if registered else None}
+    for p in PATHS:
+        print(f"{p}: the feature registration tried in {summary[p]['registered_frames']} of {n} frames, "
+              f"{summary[p]['register_ms_when_tried']} ms each (median)")
+    ratio = summary["old"]["prior_mean_ms"] / max(summary["new"]["prior_mean_ms"], 1e-9)
+    print(f"\nthe prior per tracked frame (mean / median): "
+          + " -> ".join(f"{summary[p]['prior_mean_ms']:.1f} / {summary[p]['prior_ms']:.1f} ms ({p})" for p in PATHS)
+          + f", {ratio:.1f}x in the mean; load average {os.getloadavg()[0]:.2f}")
     print(json.dumps({"size": f"{W}x{H}", "tracked_frames": n, "cpu": info["cpu"],
+                      "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset"),
                       "load_average": round(os.getloadavg()[0], 2), "paths": summary,
                       "prior_speedup": round(ratio, 2)}))
 

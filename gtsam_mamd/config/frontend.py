@@ -50,7 +50,7 @@ class TrackingConfig:
     filtering_score: str = "median"
     #: Re-matching rounds for priors whose cross-view prediction depends on the pose guess (rgbd). One:
     #: the rgbd prior aligns the pair itself, and a later round, which aligns it again from the solved
-    #: pose, ends at the same pose (holo_agent1: the same ATE, at 1.3 alignments per frame instead of 1).
+    #: pose, ends at the same pose (holo_agent1: the same ATE; four allowed rounds made 1.11 per frame).
     reassoc_iters: int = 1
     #: ``new``: a new keyframe whenever the overlap falls (MASt3R-SLAM); ``reuse``: first switch to the
     #: best nearby keyframe (proposed by retrieval and the covisibility graph) that passes the same

@@ -103,7 +103,8 @@ class DenseAlignParams:
     """The rgbd prior's dense alignment that refines every pose guess (Open3D's hybrid RGB-D odometry).
 
     Attributes:
-        iterations: Gauss-Newton iterations per pyramid level, coarsest level last.
+        iterations: Gauss-Newton iterations per pyramid level, coarsest level first (Open3D's order: at
+            256x160 an iteration of the last, full-resolution level costs about 4.5 ms, of the first 0.3 ms).
         depth_diff_max: largest depth difference (metres) of a correspondence.
         min_overlap: a refinement is accepted when at least this fraction of frame j's valid pixels
             find a correspondence in frame i within ``depth_diff_max`` at the refined pose.

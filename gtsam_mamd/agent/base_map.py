@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.submap.format import MapOrigin
 
@@ -23,7 +25,10 @@ class BaseMap:
         image_size: (W, H) of the map's keyframes at the network resolution.
         keyframes: the keyframes of the map's first component, ids 0..M-1, ``T_wc`` camera-to-world
             Sim(3) in the map's fused frame (metres with a metric prior); never moved or fused into.
+            Their ``frame`` and ``pointmap`` may be decoded from the map's submaps on access, through
+            a bounded cache (the loader's ``memory_budget``).
         keys: (agent name, keyframe id) in the map of each keyframe, by id.
+        retrieval: (T, d) retrieval descriptors of each keyframe, by id (in memory).
         neighbours: keyframe id -> the ids it shares an accepted edge with in the map (covisibility).
     """
 
@@ -32,6 +37,7 @@ class BaseMap:
     image_size: tuple[int, int]
     keyframes: list[Keyframe]
     keys: list[tuple[str, int]]
+    retrieval: list[np.ndarray]
     neighbours: dict[int, set[int]] = field(default_factory=dict)
 
     def origin(self, localize_only: bool) -> MapOrigin:

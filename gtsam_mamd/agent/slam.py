@@ -39,6 +39,7 @@ frame's pose is ``T_wk T_kf``.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Optional
@@ -178,8 +179,8 @@ class AgentSLAM:
         self._map_edges: list[Edge] = []
         if base is not None:
             self.mode = Mode.PLACE
-            for kf in base.keyframes:
-                self._map_index = self._index_add(kf, self._map_index)
+            for m, descriptors in enumerate(base.retrieval):
+                self._map_index = self._index_rows(m, descriptors, self._map_index)
             if localize_only:
                 self.keyframes.extend(base.keyframes)
                 self.index = self._map_index
@@ -363,8 +364,7 @@ class AgentSLAM:
             return FrameRecord(frame.index, frame.timestamp, self._ref, T_kf, FrameStatus.RELOCALISED)
         kf = self._add_keyframe(frame, T_wf, probe.pointmap)
         self.index = self._index_add(kf, self.index)
-        self._map_nodes = {MAP_NODE0 + k.id: Keyframe(MAP_NODE0 + k.id, k.frame, k.T_wc, k.pointmap)
-                           for k in base.keyframes}
+        self._map_nodes = {MAP_NODE0 + m: k for m, k in enumerate(base.keyframes)}
         self.base = None
         return FrameRecord(frame.index, frame.timestamp, kf.id, np.eye(4), FrameStatus.KEYFRAME)
 
@@ -394,10 +394,15 @@ class AgentSLAM:
         """``index`` (a new one when None) with keyframe ``kf`` added under this agent's id."""
         with self.timer.stage("prior"):
             enc = self.prior.encode(kf.frame)
+        return self._index_rows(kf.id, enc.retrieval, index)
+
+    def _index_rows(self, kf_id: int, descriptors, index: Optional[KeyframeIndex | AsmkIndex]
+                    ) -> KeyframeIndex | AsmkIndex:
+        """``index`` (a new one when None) with keyframe ``kf_id``'s (T, d) retrieval descriptors added."""
         with self.timer.stage("retrieval"):
             if index is None:
-                index = self.retrieval.new_index(enc.retrieval.shape[1], self.cfg.retrieval.index)
-            index.add(kf.id, self.agent_id, enc.retrieval)
+                index = self.retrieval.new_index(descriptors.shape[1], self.cfg.retrieval.index)
+            index.add(kf_id, self.agent_id, descriptors)
         return index
 
     def _match(self, targets: list[Keyframe], kf: Keyframe, kind: EdgeKind, guesses) -> list[Edge]:
@@ -444,7 +449,8 @@ class AgentSLAM:
         if not hits:
             return
         edges = self._match([self._map_nodes[MAP_NODE0 + h.keyframe_id] for h in hits], kf, EdgeKind.LOOP, None)
-        kept = [e for e in edges if e.match_frac >= self.cfg.local_opt.min_match_frac]
+        kept = [dataclasses.replace(e, i=MAP_NODE0 + e.i) for e in edges
+                if e.match_frac >= self.cfg.local_opt.min_match_frac]
         self._map_edges.extend(kept)
         self.stats.map_edges += len(kept)
 

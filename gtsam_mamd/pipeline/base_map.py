@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from gtsam_mamd.agent.base_map import BaseMap
 from gtsam_mamd.config import Config
 from gtsam_mamd.errors import MapError
@@ -9,8 +11,35 @@ from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.prior.retrieval_method import choose
+from gtsam_mamd.data.frame import Frame
+from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.server.buffer import load_buffer
 from gtsam_mamd.server.map_state import absolute_url, check_made_with, open_map
+from gtsam_mamd.server.payload_cache import KeyframeMap, PayloadCache, budget_bytes
+
+
+class MapKeyframe(Keyframe):
+    """A map keyframe at its fused pose whose payload stays in its submap until used.
+
+    ``frame`` and ``pointmap`` are decoded on access through the map's :class:`KeyframeMap` (its
+    cache bounds the decoded keyframes' memory); ``id`` and ``T_wc`` (camera-to-world, the map's
+    frame) are its own. Every decode of a keyframe gives the same values.
+    """
+
+    def __init__(self, id: int, T_wc: np.ndarray, payloads: KeyframeMap, gid: int):
+        self.id = id
+        self.T_wc = T_wc
+        #: the map's keyframes in their submaps, decoded through ``payloads.cache``; this one is ``gid``
+        self.payloads = payloads
+        self.gid = gid
+
+    @property
+    def frame(self) -> Frame:
+        return self.payloads[self.gid].frame
+
+    @property
+    def pointmap(self) -> CanonicalPointmap:
+        return self.payloads[self.gid].pointmap
 
 
 def load_base_map(url: str, prior: PointmapPrior, cfg: Config) -> BaseMap:
@@ -18,7 +47,8 @@ def load_base_map(url: str, prior: PointmapPrior, cfg: Config) -> BaseMap:
 
     The map is verified as a join verifies it (:func:`~gtsam_mamd.server.map_state.open_map`) and
     must have been made like the agent's run (prior, calibration, scale, retrieval method; the image
-    size is checked against the first frame). Every keyframe's payload is decoded into memory.
+    size is checked against the first frame). The keyframes' payloads stay in the map's submaps and
+    are decoded when the agent uses them, at most ``server.memory_budget`` MB of them at a time.
 
     Raises:
         MapError: the map or one of its submaps is missing, changed or malformed, or made otherwise
@@ -31,7 +61,8 @@ def load_base_map(url: str, prior: PointmapPrior, cfg: Config) -> BaseMap:
                                  "retrieval_method": method}, "the agent")
     first = set(state.components[0]) if state.components else {s.agent for s in state.submaps}
     submaps = [s for s in state.submaps if s.agent in first]
-    buf = load_buffer([s.url for s in submaps], prior, model, method)
+    buf = load_buffer([s.url for s in submaps], prior, model, method,
+                      cache=PayloadCache(budget_bytes(cfg.server.memory_budget)))
     for skipped in buf.skipped:
         raise MapError(f"map {url}: its submap cannot be read: {skipped.reason}")
     for agent, s in zip(buf.agents, submaps):
@@ -43,8 +74,7 @@ def load_base_map(url: str, prior: PointmapPrior, cfg: Config) -> BaseMap:
         key = buf.key_of[g]
         if key not in state.poses:
             raise MapError(f"map {url}: its map.json has no pose for keyframe {key}")
-        kf = buf.keyframes[g]
-        keyframes.append(Keyframe(len(keyframes), kf.frame, state.poses[key].copy(), kf.pointmap))
+        keyframes.append(MapKeyframe(len(keyframes), state.poses[key].copy(), buf.keyframes, g))
         keys.append(key)
     index_of = {key: m for m, key in enumerate(keys)}
     neighbours: dict[int, set[int]] = {}
@@ -54,4 +84,5 @@ def load_base_map(url: str, prior: PointmapPrior, cfg: Config) -> BaseMap:
             neighbours.setdefault(i, set()).add(j)
             neighbours.setdefault(j, set()).add(i)
     W, H = state.made_with["image_size"]
-    return BaseMap(absolute_url(url), digest, (int(W), int(H)), keyframes, keys, neighbours)
+    return BaseMap(absolute_url(url), digest, (int(W), int(H)), keyframes, keys,
+                   [buf.retrieval(g) for g in sorted(buf.keyframes)], neighbours)

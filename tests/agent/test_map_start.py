@@ -126,6 +126,18 @@ def test_localize_only_adds_nothing_and_places_every_frame_or_reports_it_lost(lo
     assert err.max() <= 0.05, "a frame was placed wrongly"
 
 
+def test_a_map_within_a_memory_budget_localizes_alike(localized, map_a, synth_root, cfg, prior, tmp_path):
+    tight = apply_overrides(cfg, ["server.memory_budget=1.0"])
+    base = load_base_map(str(map_a), prior, tight)
+    run_agent(resolve_sequence(NEW, data_root=synth_root), tmp_path / "loc", prior, tight, progress=False, base=base,
+              localize_only=True)
+    cache = base.keyframes[0].payloads.cache
+    assert cache.evicted > 0 and cache.peak <= cache.budget == 1_000_000
+    ours, theirs = (Trajectory.read(d / TRAJECTORY_TUM) for d in (tmp_path / "loc", localized[0]))
+    assert np.array_equal(ours.timestamps, theirs.timestamps)
+    assert np.allclose(ours.poses, theirs.poses, atol=1e-9)
+
+
 def test_a_localization_run_is_evaluated_and_never_fused(localized, synth_root, cfg, prior, tmp_path):
     from gtsam_mamd.eval.run_eval import evaluate_run
 

@@ -61,7 +61,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     c = m.counts
     if args.localize_only:
         print(f"agent {spec.name}: localised {c.tracked} of {c.frames} frames in {args.map} ({c.lost} lost, "
-              f"{c.placements} placements), {m.fps} frames/s -> {args.out}")
+              f"{c.placements} placement{'' if c.placements == 1 else 's'}), {m.fps} frames/s -> {args.out}")
         return 0
     print(f"agent {spec.name}: {c.frames} frames ({c.lost} lost), {c.keyframes} keyframes, "
           f"{c.loop_edges} loop edges, {m.fps} frames/s ({m.fps_excluding_network} without the network) "

@@ -171,7 +171,7 @@ def main() -> None:
         print(f"{p}: the feature registration tried in {summary[p]['registered_frames']} of {n} frames, "
               f"{summary[p]['register_ms_when_tried']} ms each (median)")
     ratio = summary["old"]["prior_mean_ms"] / max(summary["new"]["prior_mean_ms"], 1e-9)
-    print(f"\nthe prior per tracked frame (mean / median): "
+    print("\nthe prior per tracked frame (mean / median): "
           + " -> ".join(f"{summary[p]['prior_mean_ms']:.1f} / {summary[p]['prior_ms']:.1f} ms ({p})" for p in PATHS)
           + f", {ratio:.1f}x in the mean; load average {os.getloadavg()[0]:.2f}")
     print(json.dumps({"size": f"{W}x{H}", "tracked_frames": n, "cpu": info["cpu"],

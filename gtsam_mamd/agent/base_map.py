@@ -1,6 +1,6 @@
 """A fused map an agent starts in (``agent --map``): its keyframes at their fused poses, held fixed.
 
-The server's map reader (:func:`gtsam_mamd.server.map_keyframes.load_base_map`) fills it; the agent
+The map reader (:func:`gtsam_mamd.pipeline.base_map.load_base_map`) fills it; the agent
 (:class:`~gtsam_mamd.agent.slam.AgentSLAM`) places its first frames by these keyframes and, with
 ``--localize-only``, tracks against them without adding any of its own.
 """

@@ -40,6 +40,17 @@ class AgentRun:
     out: str
 
 
+def frame_arrays(slam: AgentSLAM) -> dict[str, np.ndarray]:
+    """Every frame's record as ``frames.npz`` stores it: ``frame_index``, ``timestamp`` (seconds),
+    ``kf``, ``T_kf`` (F, 4, 4) and ``status`` codes (F,)."""
+    frames = slam.frames
+    return {"frame_index": np.array([r.index for r in frames], dtype=np.int64),
+            "timestamp": np.array([r.timestamp for r in frames], dtype=np.float64),
+            "kf": np.array([r.kf for r in frames], dtype=np.int64),
+            "T_kf": np.array([r.T_kf for r in frames], dtype=np.float64).reshape(-1, 4, 4),
+            "status": np.array([STATUS_CODES[r.status] for r in frames], dtype=np.int8)}
+
+
 def submap_from_slam(slam: AgentSLAM, manifest: Manifest, point_dtype: type = np.float16) -> SubmapData:
     """The agent's state as plain submap arrays.
 
@@ -50,7 +61,6 @@ def submap_from_slam(slam: AgentSLAM, manifest: Manifest, point_dtype: type = np
     slam.payloads.require_all()
     kfs = slam.keyframes
     enc_keys = sorted(kfs[0].frame.encoding.arrays) if kfs else []
-    frames = slam.frames
     return SubmapData(
         manifest=manifest,
         kf_id=np.array([k.id for k in kfs], dtype=np.int64),
@@ -63,11 +73,7 @@ def submap_from_slam(slam: AgentSLAM, manifest: Manifest, point_dtype: type = np
         rgb=np.stack([k.frame.rgb for k in kfs]),
         encodings={key: [k.frame.encoding.arrays[key] for k in kfs] for key in enc_keys},
         retrieval=[k.frame.encoding.retrieval for k in kfs],
-        frames={"frame_index": np.array([r.index for r in frames], dtype=np.int64),
-                "timestamp": np.array([r.timestamp for r in frames], dtype=np.float64),
-                "kf": np.array([r.kf for r in frames], dtype=np.int64),
-                "T_kf": np.array([r.T_kf for r in frames], dtype=np.float64).reshape(-1, 4, 4),
-                "status": np.array([STATUS_CODES[r.status] for r in frames], dtype=np.int8)},
+        frames=frame_arrays(slam),
         edges=[{"i": e.i, "j": e.j, "kind": e.kind, "match_frac": round(e.match_frac, 4)} for e in slam.edges],
         retrieval_index=slam.index, retrieval_rows=_retrieval_rows(kfs))
 
@@ -157,10 +163,7 @@ def run_agent(spec: SequenceSpec, out: Union[str, Path], prior: PointmapPrior, c
         with timer.stage("io"):
             if localize_only:
                 _, ts, poses = slam.frame_poses()
-                recs = slam.frames
-                frames = {"frame_index": np.array([r.index for r in recs], dtype=np.int64),
-                          "timestamp": np.array([r.timestamp for r in recs], dtype=np.float64),
-                          "status": np.array([STATUS_CODES[r.status] for r in recs], dtype=np.int8)}
+                frames = {k: v for k, v in frame_arrays(slam).items() if k in ("frame_index", "timestamp", "status")}
                 return write_localization(out, manifest, ts, poses, frames)
             write_submap(out, submap_from_slam(slam, manifest))
         slam.release_inactive()

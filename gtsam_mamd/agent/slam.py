@@ -28,10 +28,11 @@ docs/fidelity.md), single-threaded and deterministic:
   agent lives in the map's fused frame. Mapping, the placed frame becomes keyframe 0 at that pose
   (the gauge) and the agent goes on as above, except that each new keyframe also gets loop edges
   from the map keyframes that retrieval proposes, and every solve holds those map keyframes fixed,
-  so that the agent's map stays in the map's frame instead of drifting from it. With ``localize_only`` the map keyframes are the
-  agent's keyframes: frames are tracked against them without fusing, the reference switches between
-  them as under ``keyframe_rule: reuse``, no keyframe is added, no graph solved, and a lost frame
-  goes back to PLACE. A frame that cannot be placed is reported lost.
+  so that the agent's map stays in the map's frame instead of drifting from it. With
+  ``localize_only`` the map keyframes are the agent's keyframes: frames are tracked against them
+  without fusing, the reference switches between them as under ``keyframe_rule: reuse``, no
+  keyframe is added, no graph solved, and a lost frame goes back to PLACE. A frame that cannot be
+  placed is reported lost.
 
 Every frame keeps its pose relative to its reference keyframe, so that after optimisation every
 frame's pose is ``T_wk T_kf``.
@@ -327,7 +328,8 @@ class AgentSLAM:
         if not hits:
             return None, []
         candidates = [keyframes[h.keyframe_id] for h in hits]
-        self.payloads.require(h.keyframe_id for h in hits)
+        if keyframes is self.keyframes:  # a map's keyframes are not the payloads' (PLACE)
+            self.payloads.require(h.keyframe_id for h in hits)
         probe = Keyframe(len(keyframes), frame, candidates[0].T_wc, self._initial_map(X, C))
         edges = self._match(candidates, probe, kind=EdgeKind.LOOP, guesses=None)
         good = [e for e in edges if e.match_frac >= self.cfg.reloc.min_match_frac]

@@ -6,15 +6,14 @@ import numpy as np
 
 from gtsam_mamd.agent.base_map import BaseMap
 from gtsam_mamd.config import Config
-from gtsam_mamd.errors import MapError
+from gtsam_mamd.data.frame import Frame
+from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.frontend.residual import ResidualModel
 from gtsam_mamd.prior.base import PointmapPrior
 from gtsam_mamd.prior.retrieval_method import choose
-from gtsam_mamd.data.frame import Frame
-from gtsam_mamd.frontend.fusion import CanonicalPointmap
 from gtsam_mamd.server.buffer import load_buffer
-from gtsam_mamd.server.map_state import absolute_url, check_made_with, open_map
+from gtsam_mamd.server.map_state import absolute_url, check_loaded, check_made_with, open_map
 from gtsam_mamd.server.payload_cache import KeyframeMap, PayloadCache, budget_bytes
 
 
@@ -63,17 +62,11 @@ def load_base_map(url: str, prior: PointmapPrior, cfg: Config) -> BaseMap:
     submaps = [s for s in state.submaps if s.agent in first]
     buf = load_buffer([s.url for s in submaps], prior, model, method,
                       cache=PayloadCache(budget_bytes(cfg.server.memory_budget)))
-    for skipped in buf.skipped:
-        raise MapError(f"map {url}: its submap cannot be read: {skipped.reason}")
-    for agent, s in zip(buf.agents, submaps):
-        if agent.name != s.agent:
-            raise MapError(f"map {url}: submap {s.url} loads as agent {agent.name!r}, the map names it {s.agent!r}")
+    check_loaded(url, state, submaps, buf)
     keyframes: list[Keyframe] = []
     keys: list[tuple[str, int]] = []
     for g in sorted(buf.keyframes):
         key = buf.key_of[g]
-        if key not in state.poses:
-            raise MapError(f"map {url}: its map.json has no pose for keyframe {key}")
         keyframes.append(MapKeyframe(len(keyframes), state.poses[key].copy(), buf.keyframes, g))
         keys.append(key)
     index_of = {key: m for m, key in enumerate(keys)}

@@ -32,9 +32,9 @@ from gtsam_mamd.graph.edges import Edge
 from gtsam_mamd.kinds import CandidateSource, EdgeKind
 from gtsam_mamd.server.align import Alignment
 from gtsam_mamd.server.buffer import GlobalBuffer
-from gtsam_mamd.server.format import MAP_STATE, MapState
+from gtsam_mamd.server.format import MapState
 from gtsam_mamd.server.loops import Candidate, PairCache
-from gtsam_mamd.server.map_state import absolute_url, check_made_with, load_pairs, open_map
+from gtsam_mamd.server.map_state import absolute_url, check_loaded, check_made_with, load_pairs, open_map
 from gtsam_mamd.submap.store import Store
 
 
@@ -89,23 +89,13 @@ class Join:
         Raises:
             MapError: an old submap was left out (missing, tampered: the reason names the file) or renamed.
         """
-        old = {absolute_url(s.url): s for s in self.state.submaps}
-        for skipped in buf.skipped:
-            if absolute_url(skipped.url) in old:
-                raise MapError(f"map {self.url}: its submap cannot be read: {skipped.reason}")
-        for agent, s in zip(buf.agents, self.state.submaps):
-            if agent.name != s.agent or absolute_url(agent.url) != absolute_url(s.url):
-                raise MapError(f"map {self.url}: submap {s.url} loaded as agent {agent.name!r}, the map names it "
-                               f"{s.agent!r}")
+        check_loaded(self.url, self.state, self.state.submaps, buf)
         n_old = len(self.state.submaps)
         self.new = {a.index for a in buf.agents[n_old:]}
         self.known = {a.index for a in buf.agents[n_old:]
                       if a.data.manifest.map is not None and a.data.manifest.map.report_sha256 == self.report_sha256}
         first = set(self.state.components[0]) if self.state.components else set()
         self.anchored = {a.index for a in buf.agents[:n_old] if a.name in first}
-        for g, key in buf.key_of.items():
-            if buf.agent_of[g] < n_old and key not in self.state.poses:
-                raise MapError(f"{Store(self.url).url_of(MAP_STATE)}: no pose for keyframe {key}")
 
     def load_pairs(self, cache: PairCache) -> int:
         """Fill ``cache`` with the old edges' stored matches; returns how many."""
@@ -134,7 +124,7 @@ class Join:
         placed.update({a: np.eye(4) for a in self.known})
         T.update(placed)
         est = alignment.estimated
-        links = [(p, c) for p, c in alignment.tree] + [(c, p) for p, c in alignment.tree]
+        links = list(alignment.tree) + [(c, p) for p, c in alignment.tree]
         reached = set(placed)
         grew = True
         while grew:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Callable, Mapping, Optional
+from typing import Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -91,6 +91,26 @@ def check_made_with(state: MapState, url: str, made_with: Mapping[str, object], 
         if theirs != ours:
             raise MapError(f"{where}: {name} is {theirs!r} in the map but {ours!r} in {what}; run it with "
                            f"the configuration the map was made with")
+
+
+def check_loaded(url: str, state: MapState, submaps: Sequence[MapSubmap], buf: GlobalBuffer) -> None:
+    """Check that the map's ``submaps``, read first and in this order into ``buf``, all loaded under the
+    names the map gives them, and that the map has a pose for each of their keyframes.
+
+    Raises:
+        MapError: a submap was left out (missing, tampered: the reason names the file) or renamed, or
+            ``map.json`` lacks a keyframe's pose.
+    """
+    mine = {absolute_url(s.url) for s in submaps}
+    for skipped in buf.skipped:
+        if absolute_url(skipped.url) in mine:
+            raise MapError(f"map {url}: its submap cannot be read: {skipped.reason}")
+    for agent, s in zip(buf.agents, submaps):
+        if agent.name != s.agent or absolute_url(agent.url) != absolute_url(s.url):
+            raise MapError(f"map {url}: submap {s.url} loaded as agent {agent.name!r}, the map names it {s.agent!r}")
+    for g, key in buf.key_of.items():
+        if buf.agent_of[g] < len(submaps) and key not in state.poses:
+            raise MapError(f"{Store(url).url_of(MAP_STATE)}: no pose for keyframe {key}")
 
 
 def open_map(url: str) -> tuple[MapState, dict, str]:

@@ -58,8 +58,7 @@ def consistency(m_i: Measured, m_j: Measured, camera_i: Camera, T_ij: np.ndarray
     n_valid = len(m_j.X_valid)
     if n_valid == 0:
         return 0.0
-    cam = camera_i
-    T = np.asarray(T_ij, dtype=np.float64)
+    cam, T = camera_i, np.asarray(T_ij, dtype=np.float64)
     Y = m_j.X_valid @ T[:3, :3].T + T[:3, 3]
     z = Y[:, 2]
     front = z > noise.min_depth

@@ -5,7 +5,8 @@ like the run (:data:`~.format.MADE_WITH`: prior, calibration, scale, retrieval m
 field otherwise). Its submaps are read again, first and in its order, so that its agents keep
 their names; the new submaps follow. :func:`~.loops.propose` then proposes only pairs with a new
 keyframe: the new agents' own edges and retrieval, each new keyframe against every other agent and
-each old keyframe against the new agents alone. The old accepted edges are carried over with their
+the hits on new keyframes of each old keyframe's query against every other agent (exactly the
+candidates with a new keyframe of a fusion of all agents from scratch). The old accepted edges are carried over with their
 stored matches (the pair cache is filled from ``pairs/``), so no old pair is decoded again.
 
 The old agents of the map's first component keep the map's fused transforms; each new agent is

@@ -159,8 +159,10 @@ def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Keyfr
         extra: additional (agent, keyframe id) pairs to verify (``injected``); pairs naming an
             absent agent or keyframe are ignored.
         new: agents joining a map (buffer indices); with it only pairs with a keyframe of theirs
-            are proposed: their own edges and retrieval queries, and each other agent's keyframes
-            queried against theirs alone (a join, :mod:`.join`).
+            are proposed (a join, :mod:`.join`): their own edges and retrieval queries, and the
+            hits on their keyframes of each other agent's inter-agent query. Every query is the one
+            a fusion of all agents makes, so a join proposes exactly that fusion's candidates that
+            have a new keyframe.
     """
     found: dict[tuple[int, int], Candidate] = {}
 
@@ -181,20 +183,20 @@ def propose(buf: GlobalBuffer, cfg: ServerConfig, min_score: float, index: Keyfr
                 ki, kj = (agent.name, int(e["i"])), (agent.name, int(e["j"]))
                 if ki in buf.gid_of and kj in buf.gid_of:
                     add(buf.gid_of[ki], buf.gid_of[kj], CandidateSource.AGENT)
-    others = {a.index: [b.index for b in buf.agents if b.index != a.index and (new is None or a.index in new
-                                                                             or b.index in new)] for a in buf.agents}
     for agent in buf.agents:
-        k_intra = cfg.k_intra if new is None or agent.index in new else 0
+        old = new is not None and agent.index not in new
+        others = [b.index for b in buf.agents if b.index != agent.index]
         for row, gid in enumerate(agent.gids):
             desc = buf.retrieval(gid)
             lo, hi = max(0, row - cfg.intra_exclude), row + cfg.intra_exclude + 1
             near = [(agent.index, g) for g in agent.gids[lo:hi]]
-            queries = [(k_intra, [agent.index], near), (cfg.k_inter, others[agent.index], [])]
+            queries = [(0 if old else cfg.k_intra, [agent.index], near), (cfg.k_inter, others, [])]
             for k, agents, exclude in queries:
                 if k <= 0 or not agents:
                     continue
                 for hit in index.query(desc, k=k, min_score=min_score, exclude=exclude, agents=agents):
-                    add(gid, hit.keyframe_id, CandidateSource.RETRIEVAL)
+                    if not old or buf.agent_of[hit.keyframe_id] in new:
+                        add(gid, hit.keyframe_id, CandidateSource.RETRIEVAL)
     for ki, kj in extra:
         if ki in buf.gid_of and kj in buf.gid_of:
             add(buf.gid_of[ki], buf.gid_of[kj], CandidateSource.INJECTED)

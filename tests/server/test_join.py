@@ -21,6 +21,7 @@ from gtsam_mamd.agent.run import run_agent
 from gtsam_mamd.config import apply_overrides, load_config
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.errors import MapError
+from gtsam_mamd.prior.retrieval_method import choose
 from gtsam_mamd.eval.ate import Trajectory, joint_ate
 from gtsam_mamd.server import PairCache, fuse
 from gtsam_mamd.server import loops
@@ -175,6 +176,19 @@ def test_join_decodes_only_new_pairs(joined, map_a):
     old_pairs = {(buf.key_of[v.candidate.i], buf.key_of[v.candidate.j]) for v in fixed.verified
                  if buf.key_of[v.candidate.i][0] not in new and buf.key_of[v.candidate.j][0] not in new}
     assert old_pairs == {(tuple(e.i), tuple(e.j)) for e in state.edges}
+
+
+def test_join_proposes_the_scratch_candidates_with_a_new_keyframe(joined, cfg, prior):
+    """Both directions, as a fusion of all four agents from scratch proposes them, and no other pair."""
+    buf = joined[0].buffer
+    new = set(range(len(OLD), len(buf.agents)))
+    setup = choose(prior, cfg.retrieval.method, cfg.server.min_score, encodes=False)
+    index = loops.build_index(buf, cfg.retrieval.index, setup)
+    scratch = {c.key for c in loops.propose(buf, cfg.server, setup.min_score, index)
+               if buf.agent_of[c.i] in new or buf.agent_of[c.j] in new}
+    join = loops.propose(buf, cfg.server, setup.min_score, index, new=new)
+    assert {c.key for c in join} == scratch
+    assert any((buf.agent_of[c.i] in new) != (buf.agent_of[c.j] in new) for c in join), "no old-new pair"
 
 
 def test_parent_map_untouched_and_new_map_complete(joined, map_a):

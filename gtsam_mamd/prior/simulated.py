@@ -14,7 +14,9 @@ the system end to end on the CPU, with a seeded noise model of MASt3R's outputs:
   ground-truth world point, plus noise, so that matching refinement and retrieval work as with a
   real network.
 
-Noise is a deterministic function of the pair and the seed, so runs are reproducible.
+Noise is a deterministic function of the pair and the seed, so runs are reproducible. A frame is
+known by its depth and timestamp (:func:`frame_uid`), never by its file's path, so the same
+data gives the same noise wherever it lies.
 """
 
 from __future__ import annotations
@@ -30,6 +32,14 @@ from gtsam_mamd.config import FAR_DEPTH, SimulatedNoise
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.errors import DataError
 from gtsam_mamd.prior.base import Encoding, PairPrediction, PointmapPrior, PriorCapabilities
+
+
+def frame_uid(frame: Frame, depth: np.ndarray) -> int:
+    """A 32-bit identity of ``frame`` from its timestamp [s] and its (H, W) float32 ``depth`` [m].
+
+    Not from the colours: a JPEG decoder may round them otherwise on another machine, and the
+    noise must not change with them."""
+    return zlib.crc32(np.ascontiguousarray(depth).tobytes(), zlib.crc32(f"{frame.timestamp:.6f}".encode()))
 
 
 class SimulatedPrior(PointmapPrior):
@@ -61,7 +71,7 @@ class SimulatedPrior(PointmapPrior):
             raise DataError(f"{frame.source or f'frame {frame.index}'}: the simulated prior needs ground-truth depth "
                             "and poses (synthetic data from `gtsam-mamd synth`); use --prior rgbd or mast3r")
         depth = np.asarray(frame.depth, dtype=np.float32)
-        uid = zlib.crc32(f"{frame.source}|{frame.index}|{frame.timestamp:.6f}".encode())
+        uid = frame_uid(frame, depth)
         arrays = {"depth": depth, "T_wc_gt": np.asarray(frame.T_wc_gt, dtype=np.float64),
                   "uid": np.array([uid], dtype=np.int64)}
         return self.encoding_from_arrays(arrays, self._retrieval_tokens(depth, frame.camera.K, arrays["T_wc_gt"], uid))

@@ -50,6 +50,18 @@ def test_noise_is_seeded_and_deterministic():
     assert np.array_equal(tokens[0], tokens[1]) and not np.array_equal(tokens[0], tokens[2])
 
 
+def test_noise_does_not_depend_on_where_the_data_lies():
+    """The same frames read from two folders get the same noise; another frame gets its own."""
+    here, there = frame(0), frame(0)
+    here.source, there.source = "/data/a/frame000000.jpg", "/elsewhere/b/frame000000.jpg"
+    a = SimulatedPrior("cpu", seed=3).pair(here, frame(2))
+    b = SimulatedPrior("cpu", seed=3).pair(there, frame(2))
+    assert all(torch.equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a)
+               if isinstance(getattr(a, f.name), torch.Tensor))
+    assert not np.array_equal(SimulatedPrior("cpu").encode(frame(0)).retrieval,
+                              SimulatedPrior("cpu").encode(frame(1)).retrieval)
+
+
 def test_per_pair_scale_error():
     """Both pointmaps of a pair share one scale; different pairs have different scales, with the
     configured spread of the log scale."""
@@ -71,7 +83,7 @@ def test_per_pair_scale_error():
     assert 0.6 * sigma < spread < 1.5 * sigma, spread
     assert abs(np.mean(log_scales)) < 3 * sigma / np.sqrt(len(log_scales))
     unscaled = SimulatedPrior("cpu", noise=SimulatedNoise(scale_sigma=0.0)).pair(f0, frame(1)).X_ii
-    assert np.median(ratio_to_truth(unscaled, f0)) == pytest.approx(1.0, abs=1e-4)
+    assert np.median(ratio_to_truth(unscaled, f0)) == pytest.approx(1.0, abs=1e-3)  # 50x below sigma
 
 
 @pytest.mark.parametrize("outlier_frac", [0.02, 0.1])

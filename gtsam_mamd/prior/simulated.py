@@ -22,6 +22,7 @@ data gives the same noise wherever it lies.
 from __future__ import annotations
 
 import zlib
+from collections import OrderedDict
 from typing import Optional
 
 import numpy as np
@@ -32,6 +33,10 @@ from gtsam_mamd.config import FAR_DEPTH, SimulatedNoise
 from gtsam_mamd.data.frame import Frame
 from gtsam_mamd.errors import DataError
 from gtsam_mamd.prior.base import Encoding, PairPrediction, PointmapPrior, PriorCapabilities
+
+
+#: Frames whose noise-free descriptors :class:`SimulatedPrior` keeps.
+SURFACE_CACHE = 16
 
 
 def frame_uid(frame: Frame, depth: np.ndarray) -> int:
@@ -59,6 +64,7 @@ class SimulatedPrior(PointmapPrior):
         super().__init__(device)
         self.seed = int(seed)
         self.noise = noise
+        self._surface: OrderedDict[tuple[int, bytes], np.ndarray] = OrderedDict()
         rng = np.random.default_rng(self.seed)
         self._desc_B = rng.normal(size=(3, noise.desc_dim)) / noise.desc_length
         self._desc_b = rng.uniform(0, 2 * np.pi, noise.desc_dim)
@@ -98,8 +104,30 @@ class SimulatedPrior(PointmapPrior):
         return tok.astype(np.float32)
 
     # ------------------------------------------------------------------ predictions
-    def _view(self, frame: Frame, T_ci_wc: np.ndarray, scale: float, rng: np.random.Generator):
-        """One view's (X, C, D, Q) in the camera with world-to-camera ``T_ci_wc`` (numpy float64)."""
+    def _descriptors(self, frame: Frame) -> np.ndarray:
+        """(H, W, desc_dim) float64 noise-free descriptors of the frame's true surface points, made
+        once per frame (the last :data:`SURFACE_CACHE` frames are kept)."""
+        enc = self.encode(frame)
+        key = (int(enc.arrays["uid"][0]), frame.camera.K.tobytes())
+        if key in self._surface:
+            self._surface.move_to_end(key)
+            return self._surface[key]
+        depth = enc.arrays["depth"].astype(np.float64)
+        K = frame.camera.K
+        H, W = depth.shape
+        u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+        X_w_true = sim3.act(enc.arrays["T_wc_gt"], np.stack([(u - K[0, 2]) / K[0, 0] * depth,
+                                                             (v - K[1, 2]) / K[1, 1] * depth, depth], -1))
+        D = np.cos(np.nan_to_num(X_w_true) @ self._desc_B + self._desc_b)
+        self._surface[key] = D
+        if len(self._surface) > SURFACE_CACHE:
+            self._surface.popitem(last=False)
+        return D
+
+    def _view(self, frame: Frame, T_ci_wc: np.ndarray, scale: float, rng: np.random.Generator,
+              descriptors: bool = True):
+        """One view's (X, C, D, Q) in the camera with world-to-camera ``T_ci_wc`` (numpy float64);
+        D is None without ``descriptors`` (the draws before it are the same either way)."""
         enc = self.encode(frame)
         depth = enc.arrays["depth"].astype(np.float64)
         T_wc = enc.arrays["T_wc_gt"]
@@ -113,8 +141,6 @@ class SimulatedPrior(PointmapPrior):
         z = np.where(outlier, z * np.exp(rng.uniform(-0.7, 0.7, (H, W))), z)
         u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
         X_c = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], -1)
-        X_w_true = sim3.act(T_wc, np.stack([(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth,
-                                            depth], -1))
         X = scale * sim3.act(T_ci_wc @ T_wc, X_c)
         gy, gx = np.gradient(np.where(valid, depth, FAR_DEPTH))
         edge = np.hypot(gx, gy) / np.maximum(z, 1e-3) > 0.05
@@ -122,12 +148,14 @@ class SimulatedPrior(PointmapPrior):
         C = np.where(edge, 1.2, C)
         C = np.where(valid, np.maximum(C, 1.05), 1.01)
         Q = np.where(valid & ~edge, C, 0.5)
-        D = np.cos(np.nan_to_num(X_w_true) @ self._desc_B + self._desc_b)
+        dev = self.device
+        X_t, C_t, Q_t = (torch.tensor(a, dtype=torch.float32, device=dev) for a in (X, C, Q))
+        if not descriptors:
+            return X_t, C_t, None, Q_t
+        D = self._descriptors(frame)
         D = D + nz.desc_noise * rng.standard_normal(D.shape)
         D /= np.linalg.norm(D, axis=-1, keepdims=True)
-        dev = self.device
-        return (torch.tensor(X, dtype=torch.float32, device=dev), torch.tensor(C, dtype=torch.float32, device=dev),
-                torch.tensor(D, dtype=torch.float32, device=dev), torch.tensor(Q, dtype=torch.float32, device=dev))
+        return X_t, C_t, torch.tensor(D, dtype=torch.float32, device=dev), Q_t
 
     def _rng(self, frame_i: Frame, frame_j: Frame, view: int) -> np.random.Generator:
         ui = int(self.encode(frame_i).arrays["uid"][0])
@@ -139,7 +167,8 @@ class SimulatedPrior(PointmapPrior):
 
     def mono(self, frame: Frame) -> tuple[torch.Tensor, torch.Tensor]:
         T_cw = sim3.inverse(self.encode(frame).arrays["T_wc_gt"])
-        X, C, _, _ = self._view(frame, T_cw, self._pair_scale(frame, frame), self._rng(frame, frame, 1))
+        X, C, _, _ = self._view(frame, T_cw, self._pair_scale(frame, frame), self._rng(frame, frame, 1),
+                                descriptors=False)
         return X, C
 
     def pair(self, frame_i: Frame, frame_j: Frame, T_ij: Optional[np.ndarray] = None) -> PairPrediction:

@@ -14,7 +14,7 @@ import torch
 from factors import sim3
 from gtsam_mamd.errors import DataError
 from gtsam_mamd.prior import make_prior
-from gtsam_mamd.prior.simulated import SimulatedNoise, SimulatedPrior
+from gtsam_mamd.prior.simulated import SURFACE_CACHE, SimulatedNoise, SimulatedPrior
 from tests.frontend.synth_frames import frame
 
 
@@ -60,6 +60,17 @@ def test_noise_does_not_depend_on_where_the_data_lies():
                if isinstance(getattr(a, f.name), torch.Tensor))
     assert not np.array_equal(SimulatedPrior("cpu").encode(frame(0)).retrieval,
                               SimulatedPrior("cpu").encode(frame(1)).retrieval)
+
+
+def test_descriptor_cache_is_bounded_and_changes_nothing():
+    """The per-frame noise-free descriptors are kept for the last SURFACE_CACHE frames only, and a
+    pair decoded with them cached equals one decoded by a fresh prior."""
+    prior = SimulatedPrior("cpu", seed=1)
+    for j in range(SURFACE_CACHE + 4):
+        prior.pair(frame(0), frame(j))
+    assert len(prior._surface) == SURFACE_CACHE
+    again, fresh = prior.pair(frame(3), frame(5)), SimulatedPrior("cpu", seed=1).pair(frame(3), frame(5))
+    assert torch.equal(again.D_ji, fresh.D_ji) and torch.equal(again.D_ii, fresh.D_ii)
 
 
 def test_per_pair_scale_error():

@@ -35,8 +35,9 @@ from gtsam_mamd.errors import DataError
 from gtsam_mamd.prior.base import Encoding, PairPrediction, PointmapPrior, PriorCapabilities
 
 
-#: Frames whose noise-free descriptors :class:`SimulatedPrior` keeps.
-SURFACE_CACHE = 16
+#: Bytes of noise-free descriptors :class:`SimulatedPrior` keeps (the most recently used frames'):
+#: 2.4 MB per frame at 128x96, so about a hundred frames.
+SURFACE_CACHE_BYTES = 256_000_000
 
 
 def frame_uid(frame: Frame, depth: np.ndarray) -> int:
@@ -106,7 +107,7 @@ class SimulatedPrior(PointmapPrior):
     # ------------------------------------------------------------------ predictions
     def _descriptors(self, frame: Frame) -> np.ndarray:
         """(H, W, desc_dim) float64 noise-free descriptors of the frame's true surface points, made
-        once per frame (the last :data:`SURFACE_CACHE` frames are kept)."""
+        once per frame and kept within :data:`SURFACE_CACHE_BYTES`."""
         enc = self.encode(frame)
         key = (int(enc.arrays["uid"][0]), frame.camera.K.tobytes())
         if key in self._surface:
@@ -120,7 +121,7 @@ class SimulatedPrior(PointmapPrior):
                                                              (v - K[1, 2]) / K[1, 1] * depth, depth], -1))
         D = np.cos(np.nan_to_num(X_w_true) @ self._desc_B + self._desc_b)
         self._surface[key] = D
-        if len(self._surface) > SURFACE_CACHE:
+        while len(self._surface) > 1 and sum(a.nbytes for a in self._surface.values()) > SURFACE_CACHE_BYTES:
             self._surface.popitem(last=False)
         return D
 

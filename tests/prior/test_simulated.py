@@ -13,8 +13,8 @@ import torch
 
 from factors import sim3
 from gtsam_mamd.errors import DataError
-from gtsam_mamd.prior import make_prior
-from gtsam_mamd.prior.simulated import SURFACE_CACHE, SimulatedNoise, SimulatedPrior
+from gtsam_mamd.prior import make_prior, simulated
+from gtsam_mamd.prior.simulated import SimulatedNoise, SimulatedPrior
 from tests.frontend.synth_frames import frame
 
 
@@ -62,13 +62,15 @@ def test_noise_does_not_depend_on_where_the_data_lies():
                               SimulatedPrior("cpu").encode(frame(1)).retrieval)
 
 
-def test_descriptor_cache_is_bounded_and_changes_nothing():
-    """The per-frame noise-free descriptors are kept for the last SURFACE_CACHE frames only, and a
-    pair decoded with them cached equals one decoded by a fresh prior."""
+def test_descriptor_cache_is_bounded_and_changes_nothing(monkeypatch):
+    """The per-frame noise-free descriptors are kept within their byte budget (here three frames'),
+    the most recently used first, and a pair decoded with them cached equals one decoded by a fresh prior."""
+    one = SimulatedPrior("cpu")._descriptors(frame(0)).nbytes
+    monkeypatch.setattr(simulated, "SURFACE_CACHE_BYTES", 3 * one)
     prior = SimulatedPrior("cpu", seed=1)
-    for j in range(SURFACE_CACHE + 4):
+    for j in range(8):
         prior.pair(frame(0), frame(j))
-    assert len(prior._surface) == SURFACE_CACHE
+    assert len(prior._surface) == 3 and sum(a.nbytes for a in prior._surface.values()) <= 3 * one
     again, fresh = prior.pair(frame(3), frame(5)), SimulatedPrior("cpu", seed=1).pair(frame(3), frame(5))
     assert torch.equal(again.D_ji, fresh.D_ji) and torch.equal(again.D_ii, fresh.D_ii)
 

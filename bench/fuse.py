@@ -36,10 +36,11 @@ rejected them, and the joint keyframe ATE (Sim(3), all agents) against the clean
 keyframes (``--quick``: 4 x 12): agents 1 and 2 are fused into map A, then agents 3 and 4 join it
 with A's keyframes fixed and again refining everything, side by side with fusing all four from
 scratch and with fusing agents 3 and 4 alone (each with a fresh pair cache): wall time, pairs
-decoded and the joint keyframe ATE (Sim(3), all agents of the result). The goal: a join in at most
-1.2x the time of fusing the new agents alone.
+decoded, the stages' times and the joint keyframe ATE (Sim(3), all agents of the result). The
+new agents alone and the two joins run ``--repeat`` times (default 3), alternating, and each keeps
+its fastest run. The goal: a join in at most 1.2x the time of fusing the new agents alone.
 
-    python bench/fuse.py --join [--quick]
+    python bench/fuse.py --join [--quick] [--repeat N]
 """
 
 from __future__ import annotations
@@ -223,8 +224,10 @@ def false_loops(K: int, root: Path, prior, cfg, plot: Optional[str]) -> dict:
     return {"true_inter_edges": len(true_inter), "clean_ate_m": clean_ate, "rows": rows}
 
 
-def join_bench(K: int, root: Path, prior, cfg) -> dict:
-    """Session join against fusing from scratch and the new agents alone (see the docstring)."""
+def join_bench(K: int, root: Path, prior, cfg, repeat: int = 1) -> dict:
+    """Session join against fusing from scratch and the new agents alone (see the docstring); the
+    new agents alone and the two joins are run ``repeat`` times, alternating, and each keeps its
+    fastest run."""
     from gtsam_mamd.server.join import Join
 
     urls = scene_submaps(root, "benchjoin", 4, K, prior, cfg)
@@ -235,15 +238,18 @@ def join_bench(K: int, root: Path, prior, cfg) -> dict:
         cache = PairCache()
         t0 = time.perf_counter()
         res = fuse(submaps, root / out, prior, cfg, cache=cache, join=join)
-        rows[name] = {"wall_s": time.perf_counter() - t0, "decoded": res.report["cache"]["decoded"],
-                      "hits": res.report["cache"]["hits"], "keyframes": len(res.poses), "ate_m": keyframe_ate(res),
-                      "edges_s": res.report["timings"]["edges"], "graph_s": res.report["timings"]["graph"]}
+        row = {"wall_s": time.perf_counter() - t0, "decoded": res.report["cache"]["decoded"],
+               "hits": res.report["cache"]["hits"], "keyframes": len(res.poses), "ate_m": keyframe_ate(res),
+               "stages_s": {k: round(v, 2) for k, v in res.report["timings"].items()}}
+        if name not in rows or row["wall_s"] < rows[name]["wall_s"]:
+            rows[name] = row
 
     timed("scratch", urls, "scratch")
-    timed("new_alone", new, "new_alone")
     timed("map_a", old, "map_a")
-    timed("join_fixed", new, "join_fixed", Join(str(root / "map_a"), map_fixed=True))
-    timed("join_refined", new, "join_refined", Join(str(root / "map_a"), map_fixed=False))
+    for r in range(max(1, repeat)):
+        timed("new_alone", new, f"new_alone{r}")
+        timed("join_fixed", new, f"join_fixed{r}", Join(str(root / "map_a"), map_fixed=True))
+        timed("join_refined", new, f"join_refined{r}", Join(str(root / "map_a"), map_fixed=False))
     return rows
 
 
@@ -289,6 +295,7 @@ def main() -> None:
     ap.add_argument("--false-loops", action="store_true", help="false-loop rejection against the forged fraction")
     ap.add_argument("--plot", default=None, metavar="PNG", help="--false-loops: write the figure here")
     ap.add_argument("--join", action="store_true", help="a session joining a map, against fusing from scratch")
+    ap.add_argument("--repeat", type=int, default=3, help="--join: runs of the timed fusions (the fastest kept)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.join:
@@ -296,12 +303,15 @@ def main() -> None:
         K = 12 if args.quick else 30
         print(f"config overrides: {' '.join(OVERRIDES)}; 4 agents x {K} keyframes")
         with tempfile.TemporaryDirectory() as tmp:
-            rows = join_bench(K, Path(tmp), make_prior("simulated", device="cpu"), load_config(overrides=OVERRIDES))
+            rows = join_bench(K, Path(tmp), make_prior("simulated", device="cpu"), load_config(overrides=OVERRIDES),
+                              args.repeat)
         alone = rows["new_alone"]["wall_s"]
+        print(f"fastest of {args.repeat} alternating runs for new_alone and the joins; stages in s")
         for name, r in rows.items():
+            stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_s"].items())
             print(f"{name:<13} {r['keyframes']:>4} kfs | {r['wall_s']:6.1f} s ({r['wall_s'] / alone:.2f} x new alone; "
-                  f"edges {r['edges_s']:.1f} s, graph {r['graph_s']:.1f} s) | {r['decoded']:>4} pairs decoded, "
-                  f"{r['hits']:>4} from the map | joint keyframe ATE {100 * r['ate_m']:.3f} cm", flush=True)
+                  f"{stages}) | {r['decoded']:>4} pairs decoded, {r['hits']:>4} from the map | "
+                  f"joint keyframe ATE {100 * r['ate_m']:.3f} cm", flush=True)
         print(json.dumps({"bench": "fuse_join", "keyframes_per_agent": K,
                           **{f"{n}_s": round(r["wall_s"], 2) for n, r in rows.items()},
                           **{f"{n}_decoded": r["decoded"] for n, r in rows.items()},

@@ -21,6 +21,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init-from-gt", action="store_true", help="start each agent at its ground-truth first pose")
     p.add_argument("--publish-every", type=int, default=0, metavar="K",
                    help="agents also publish partial submaps every K keyframes (kept if an agent dies)")
+    p.add_argument("--map", default=None, metavar="FUSED",
+                   help="a fused map every agent starts in (as agent --map) and the fusion joins (as fuse --map): "
+                        "OUT/fused is a new map naming FUSED as its parent; FUSED is never written")
+    fixing = p.add_mutually_exclusive_group()
+    fixing.add_argument("--map-fixed", dest="map_fixed", action="store_const", const=True, default=None,
+                        help="--map: hold the map's keyframes fixed (the default when the map is marked final)")
+    fixing.add_argument("--map-refine", dest="map_fixed", action="store_const", const=False,
+                        help="--map: refine the whole graph, the map's keyframes included")
     p.add_argument("--no-eval", action="store_true", help="skip the evaluation")
     add_run_options(p)
     add_viz_options(p)
@@ -31,7 +39,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     Run one agent per sequence (a local process pool, or Ray tasks with --ray), then the server's fusion of
     every published submap, then the evaluation. Writes OUT/agents/<seq>/, OUT/fused/ and OUT/run.json. OUT
-    may be an fsspec URL (s3://..., gs://...).
+    may be an fsspec URL (s3://..., gs://...). With --map FUSED the agents start in that map and the fusion
+    joins it.
     """
     from gtsam_mamd.config import prior_overrides
     from gtsam_mamd.pipeline.jobs import RunOptions
@@ -39,7 +48,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     opts = RunOptions(config=args.config, overrides=run_overrides(args), calib=args.calib, data_root=args.data_root,
                       init_from_gt=args.init_from_gt, publish_every=args.publish_every,
-                      viz=viz_options(args, args.out))
+                      viz=viz_options(args, args.out), map=args.map)
     prior = opts.load_config().prior
     if prior.name == "mast3r":
         from gtsam_mamd.errors import CheckpointError
@@ -50,6 +59,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise CheckpointError(f"MASt3R checkpoint {checkpoint}: no such file; pass --checkpoint PATH")
         opts.overrides += prior_overrides(checkpoint=str(checkpoint))
     res = run_pipeline(args.seqs, args.out, opts, workers=args.workers, ray_address=args.ray,
-                       shared_origin=args.shared_origin, evaluate=not args.no_eval, fmt=args.format, log=print)
+                       shared_origin=args.shared_origin, evaluate=not args.no_eval, fmt=args.format, log=print,
+                       map_fixed=args.map_fixed)
     print(f"run: {args.out}/run.json" + (f", recording {res.summary['recording']}" if "recording" in res.summary else ""))
     return 1 if res.fused is None else 0

@@ -25,7 +25,8 @@ from gtsam_mamd.viz.hooks import VizOptions
 class RunOptions:
     """Options shared by every agent of a run: its configuration (the prior is its ``prior``
     section; the ``--prior`` ... ``--seed`` flags are ``overrides``, see
-    :func:`gtsam_mamd.config.prior_overrides`), the data and the agents' start and publishing."""
+    :func:`gtsam_mamd.config.prior_overrides`), the data, the agents' start (a map to start in)
+    and publishing."""
 
     config: Optional[str] = None
     overrides: tuple[str, ...] = ()
@@ -34,6 +35,8 @@ class RunOptions:
     init_from_gt: bool = False
     publish_every: int = 0
     viz: VizOptions = field(default_factory=VizOptions)
+    #: a fused map (path or fsspec URL) every agent starts in (``agent --map``) and the fusion joins
+    map: Optional[str] = None
 
     def load_config(self) -> "Config":
         """The run configuration (raises ConfigError naming the file or override)."""
@@ -136,9 +139,14 @@ def run_agent_job(job: AgentJob) -> AgentOutcome:
         cfg = opts.load_config()
         spec = resolve_sequence(job.seq, data_root=opts.data_root, fmt=job.fmt)
         prior = make_prior(cfg)
+        in_map = None
+        if opts.map is not None:
+            from gtsam_mamd.pipeline.base_map import load_base_map
+
+            in_map = load_base_map(opts.map, prior, cfg)
         with open_viz(opts.viz.part(viz_part(job.agent_id)), opts.data_root) as viz:
             run = run_agent(spec, job.out, prior, cfg, agent_id=job.agent_id, progress=False,
-                            publish_every=opts.publish_every, init_from_gt=opts.init_from_gt, viz=viz)
+                            publish_every=opts.publish_every, init_from_gt=opts.init_from_gt, viz=viz, base=in_map)
     except MamdError as exc:
         return AgentOutcome(ok=False, error=str(exc), wall_s=time.perf_counter() - t0, **base)
     except Exception as exc:  # an agent's bug must not stop the fleet: report it with its location

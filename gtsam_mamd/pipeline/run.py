@@ -9,6 +9,10 @@ Layout of a run folder (a path or an fsspec URL)::
 An agent that fails or is killed is reported in ``run.json`` and in the printed summary; the
 fusion still runs on every submap that was published (a dead agent's last partial submap with
 ``--publish-every``), and the server reports the submaps it could not use.
+
+With a map (``RunOptions.map``, ``run --map FUSED``) every agent starts in it (``agent --map``) and
+the fusion joins it (``fuse --map``): ``OUT/fused`` is a new map naming FUSED as its parent, and
+FUSED, verified once before any agent starts, is never written.
 """
 
 from __future__ import annotations
@@ -64,12 +68,14 @@ def agent_jobs(seqs: Sequence[str], out: str, options: RunOptions, fmt: Optional
 
 def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOptions, shared_origin: bool = False,
                       evaluate: bool = True, edge_ray: Optional[str] = None,
-                      log: Optional[Callable[[str], None]] = None) -> dict:
+                      log: Optional[Callable[[str], None]] = None, map_fixed: Optional[bool] = None) -> dict:
     """The server step and the evaluation on the submaps the agents published (any that exist);
     ``edge_ray``: a Ray address for the edge tasks (``server.edge_ray``). ``log`` is called with the
-    server's summary as soon as the fusion ends, then with the table."""
+    server's summary as soon as the fusion ends, then with the table. With ``options.map`` the
+    fusion joins that map (``fuse --map``; ``map_fixed`` as ``--map-fixed`` / ``--map-refine``)."""
     from gtsam_mamd.prior import make_prior
     from gtsam_mamd.server.fuse import fuse
+    from gtsam_mamd.server.join import Join
 
     cfg = options.load_config()
     if edge_ray is not None:
@@ -80,7 +86,8 @@ def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOp
     if not published:
         return {"fused": None, "error": "no agent published a submap"}
     t0 = time.perf_counter()
-    result = fuse(published, fused, prior, cfg, shared_origin=shared_origin)
+    join = None if options.map is None else Join(options.map, map_fixed=map_fixed)
+    result = fuse(published, fused, prior, cfg, shared_origin=shared_origin, join=join)
     with open_viz(options.viz.part("server"), options.data_root) as viz:
         viz.fused(fused)
     doc = {"fused": fused, "fuse_s": round(time.perf_counter() - t0, 3), "fuse_summary": result.summary}
@@ -99,7 +106,8 @@ def fuse_and_evaluate(outcomes: Sequence[AgentOutcome], out: str, options: RunOp
 
 def run_pipeline(seqs: Sequence[str], out: str, options: RunOptions, workers: Optional[int] = None,
                  ray_address: Optional[str] = None, shared_origin: bool = False, evaluate: bool = True,
-                 fmt: Optional[str] = None, on_start=None, log: Optional[Callable[[str], None]] = None) -> PipelineResult:
+                 fmt: Optional[str] = None, on_start=None, log: Optional[Callable[[str], None]] = None,
+                 map_fixed: Optional[bool] = None) -> PipelineResult:
     """Run the agents (local process pool, or Ray tasks with ``ray_address``), fuse, evaluate.
 
     Args:
@@ -111,8 +119,13 @@ def run_pipeline(seqs: Sequence[str], out: str, options: RunOptions, workers: Op
         on_start: local pool only: called with (job, pid) as each agent process starts.
         log: called with the lines of :meth:`PipelineResult.report` as they become known: each
             agent's line when it ends (with Ray: when all have), the server's summary, the table.
+        map_fixed: with ``options.map``: hold the map's keyframes fixed (None: when it is final).
     """
     jobs = agent_jobs(seqs, out, options, fmt)
+    if options.map is not None:  # a missing or changed map fails here, naming its file, not in every agent
+        from gtsam_mamd.server.map_state import open_map
+
+        open_map(options.map)
     if options.viz.enabled:  # the viewer's layout has a camera tab per agent
         options = replace(options, viz=replace(options.viz, agents=tuple(PurePosixPath(j.out).name for j in jobs)))
         for job in jobs:
@@ -125,11 +138,11 @@ def run_pipeline(seqs: Sequence[str], out: str, options: RunOptions, workers: Op
         agents_s = time.perf_counter() - t0
         for line in _failures(outcomes) if log is not None else ():
             log(line)
-        server = fuse_and_evaluate(outcomes, out, options, shared_origin, evaluate, log=log)
+        server = fuse_and_evaluate(outcomes, out, options, shared_origin, evaluate, log=log, map_fixed=map_fixed)
     else:
         from gtsam_mamd.pipeline.ray_backend import run_ray
 
-        outcomes, server = run_ray(jobs, ray_address, _FuseStep(out, options, shared_origin, evaluate))
+        outcomes, server = run_ray(jobs, ray_address, _FuseStep(out, options, shared_origin, evaluate, map_fixed))
         agents_s = None
     summary = {"seqs": list(map(str, seqs)), "backend": "ray" if ray_address else "local",
                "agents": [o.to_dict() for o in outcomes], "failed": [o.seq for o in outcomes if not o.ok],
@@ -154,7 +167,9 @@ class _FuseStep:
     options: RunOptions
     shared_origin: bool
     evaluate: bool
+    map_fixed: Optional[bool] = None
 
     def __call__(self, outcomes: list[AgentOutcome]) -> dict:
         # on a Ray worker: the edges become tasks of the same cluster
-        return fuse_and_evaluate(outcomes, self.out, self.options, self.shared_origin, self.evaluate, edge_ray="auto")
+        return fuse_and_evaluate(outcomes, self.out, self.options, self.shared_origin, self.evaluate, edge_ray="auto",
+                                 map_fixed=self.map_fixed)

@@ -111,6 +111,38 @@ def test_join_places_an_agent_that_started_in_the_map(mapping, map_a, synth_root
     assert np.sqrt(np.mean(err ** 2)) <= 0.015, f"{100 * np.sqrt(np.mean(err ** 2)):.2f} cm in A's frame"
 
 
+def test_run_starts_its_agents_in_the_map_and_joins_it(mapping, map_a, synth_root, to_map, tmp_path):
+    """``gtsam-mamd run --map A``: the agent maps in A (as ``agent --map``) and the fusion joins A."""
+    from gtsam_mamd.config import prior_overrides
+    from gtsam_mamd.pipeline.jobs import RunOptions
+    from gtsam_mamd.pipeline.run import run_pipeline
+
+    before = folder_hash(map_a)
+    opts = RunOptions(overrides=SYNTH_OVERRIDES + prior_overrides("simulated"), data_root=str(synth_root),
+                      map=str(map_a))
+    res = run_pipeline([NEW], str(tmp_path / "run"), opts, workers=1, evaluate=False, map_fixed=True)
+    assert res.fused is not None and not res.summary["failed"]
+    sub = read_manifest(tmp_path / "run" / "agents" / NEW)
+    assert sub.map is not None and sub.map.report_sha256 == sha256((map_a / "report.json").read_bytes())
+    assert sub.counts.placements == 1 and sub.counts.keyframes == read_manifest(mapping[1]).counts.keyframes
+    report = json.loads((tmp_path / "run" / "fused" / "report.json").read_text())
+    assert report["map"]["join"]["started_in_map"] == [NEW] and report["map"]["join"]["map_fixed"]
+    assert report["components"] == [[*OLD, NEW]]
+    err = _errors(Trajectory.read(tmp_path / "run" / "fused" / "trajectories" / f"{NEW}.txt"), _gt(synth_root, NEW),
+                  to_map)
+    assert np.sqrt(np.mean(err ** 2)) <= 0.015, f"{100 * np.sqrt(np.mean(err ** 2)):.2f} cm in A's frame"
+    assert folder_hash(map_a) == before
+
+
+def test_run_with_a_missing_map_fails_before_any_agent(synth_root, tmp_path):
+    from gtsam_mamd.pipeline.jobs import RunOptions
+    from gtsam_mamd.pipeline.run import run_pipeline
+
+    with pytest.raises(MapError, match="nowhere"):
+        run_pipeline([NEW], str(tmp_path / "run"), RunOptions(data_root=str(synth_root), map=str(tmp_path / "nowhere")))
+    assert not (tmp_path / "run" / "agents").exists()
+
+
 def test_localize_only_adds_nothing_and_places_every_frame_or_reports_it_lost(localized, map_a, synth_root,
                                                                                to_map):
     out, before = localized

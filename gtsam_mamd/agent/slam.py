@@ -285,7 +285,7 @@ class AgentSLAM:
             return
         i, j = sorted((a, b))
         self.stats.loop_candidates += 1
-        loops = [e for e in self._match([self.keyframes[i]], self.keyframes[j], EdgeKind.LOOP, None)
+        loops = [e for e in self._match([self.keyframes[i]], self.keyframes[j], EdgeKind.LOOP)
                  if e.match_frac >= self.cfg.local_opt.min_match_frac]
         if loops:
             self.stats.loop_edges += len(loops)
@@ -331,7 +331,7 @@ class AgentSLAM:
         if keyframes is self.keyframes:  # a map's keyframes are not the payloads' (PLACE)
             self.payloads.require(h.keyframe_id for h in hits)
         probe = Keyframe(len(keyframes), frame, candidates[0].T_wc, self._initial_map(X, C))
-        edges = self._match(candidates, probe, kind=EdgeKind.LOOP, guesses=None)
+        edges = self._match(candidates, probe, kind=EdgeKind.LOOP, guessed=False)
         good = [e for e in edges if e.match_frac >= self.cfg.reloc.min_match_frac]
         if (self.cfg.reloc.strict and len(good) < len(edges)) or not good:
             return None, []
@@ -407,8 +407,11 @@ class AgentSLAM:
             index.add(kf_id, self.agent_id, descriptors)
         return index
 
-    def _match(self, targets: list[Keyframe], kf: Keyframe, kind: EdgeKind, guesses) -> list[Edge]:
-        """Edges (target, kf) for each target, decoded and matched in one batch."""
+    def _match(self, targets: list[Keyframe], kf: Keyframe, kind: EdgeKind, guessed: bool = True) -> list[Edge]:
+        """Edges (target, kf) for each target, decoded and matched in one batch. ``guessed``: the poses
+        are estimates in one frame, so a prior that refines a guess starts from their relative pose
+        (a relocalisation probe has none)."""
+        guesses = [sim3.relative(t.T_wc, kf.T_wc) for t in targets] if guessed else None
         with self.timer.stage("edges"):
             edges = match_pairs(self.prior, [(t, kf) for t in targets], self.cfg.local_opt.Q_conf, self.cfg.matching,
                                 guesses=guesses, kinds=[kind] * len(targets))
@@ -426,12 +429,12 @@ class AgentSLAM:
                                     exclude=exclude, agents=[self.agent_id])
         loop_ids = sorted({h.keyframe_id for h in hits} - {prev.id, kf.id})
         self.index = self._index_add(kf, self.index)
-        seq = self._match([prev], kf, EdgeKind.SEQUENTIAL, [sim3.relative(prev.T_wc, kf.T_wc)])
+        seq = self._match([prev], kf, EdgeKind.SEQUENTIAL)
         self.edges.extend(seq)
         if loop_ids:
             self.stats.loop_candidates += len(loop_ids)
             self.payloads.require(loop_ids)
-            loops = self._match([self.keyframes[i] for i in loop_ids], kf, EdgeKind.LOOP, None)
+            loops = self._match([self.keyframes[i] for i in loop_ids], kf, EdgeKind.LOOP)
             accepted = [e for e in loops if e.match_frac >= self.cfg.local_opt.min_match_frac]
             self.stats.loop_edges += len(accepted)
             self._add_loops(accepted)
@@ -450,7 +453,7 @@ class AgentSLAM:
                                          agents=[self.agent_id])
         if not hits:
             return
-        edges = self._match([self._map_nodes[MAP_NODE0 + h.keyframe_id] for h in hits], kf, EdgeKind.LOOP, None)
+        edges = self._match([self._map_nodes[MAP_NODE0 + h.keyframe_id] for h in hits], kf, EdgeKind.LOOP)
         kept = [dataclasses.replace(e, i=MAP_NODE0 + e.i) for e in edges
                 if e.match_frac >= self.cfg.local_opt.min_match_frac]
         self._map_edges.extend(kept)

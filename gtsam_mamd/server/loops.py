@@ -226,9 +226,8 @@ def verify(buf: GlobalBuffer, candidates: Sequence[Candidate], prior: PointmapPr
             cache.hits += 1
             edges[c.key] = hit
     guesses = None
-    if prior.capabilities.needs_pose_guess:
-        guesses = [sim3.relative(buf.pose(c.i), buf.pose(c.j)) if c.kind == EdgeKind.SEQUENTIAL
-                   else None for c in todo]
+    if prior.capabilities.needs_pose_guess:  # two keyframes of one agent share its frame; two agents do not
+        guesses = [sim3.relative(buf.pose(c.i), buf.pose(c.j)) if c.kind != EdgeKind.INTER else None for c in todo]
     batch = max(1, cfg.server.batch)
     workers = edge_workers(cfg.server, len(todo), prior)
     step = batch * workers

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from gtsam_mamd.commands.options import add_command, add_run_options, add_viz_options, run_config, viz_options
+from gtsam_mamd.commands.options import (add_command, add_map_fixing, add_run_options, add_viz_options, run_config,
+                                         viz_options)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,12 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a fused folder (an earlier map) that these agents join: its keyframes, edges and pairs are "
                         "reused, only pairs with a new keyframe are decoded; the output is a new map naming it as its "
                         "parent, and FUSED is never written")
-    fixing = p.add_mutually_exclusive_group()
-    fixing.add_argument("--map-fixed", dest="map_fixed", action="store_const", const=True, default=None,
-                        help="--map: hold the old map's keyframes fixed (the default when the map is marked final)")
-    fixing.add_argument("--map-refine", dest="map_fixed", action="store_const", const=False,
-                        help="--map: refine the whole graph, old keyframes included (the default for a map not "
-                             "marked final)")
+    add_map_fixing(p)
     p.add_argument("--final", action="store_true",
                    help="mark the output map final: later joins keep its keyframes fixed unless given --map-refine")
     add_viz_options(p)

@@ -74,6 +74,16 @@ def run_config(args: argparse.Namespace):
     return load_config(args.config, run_overrides(args), calib=args.calib)
 
 
+def add_map_fixing(p: argparse.ArgumentParser) -> None:
+    """``--map-fixed`` / ``--map-refine`` (``args.map_fixed``: True, False, or None for the map's own default)."""
+    fixing = p.add_mutually_exclusive_group()
+    fixing.add_argument("--map-fixed", dest="map_fixed", action="store_const", const=True, default=None,
+                        help="--map: hold the old map's keyframes fixed (the default when the map is marked final)")
+    fixing.add_argument("--map-refine", dest="map_fixed", action="store_const", const=False,
+                        help="--map: refine the whole graph, old keyframes included (the default for a map not "
+                             "marked final)")
+
+
 def add_viz_options(p: argparse.ArgumentParser) -> None:
     """``--viz``, ``--viz-out`` and ``--viz-connect`` (logging for the viewer, :mod:`gtsam_mamd.viz`)."""
     p.add_argument("--viz", choices=("rerun",), default=None,

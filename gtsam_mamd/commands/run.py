@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gtsam_mamd.commands.options import add_command, add_run_options, add_viz_options, run_overrides, viz_options
+from gtsam_mamd.commands.options import (add_command, add_map_fixing, add_run_options, add_viz_options, run_overrides,
+                                         viz_options)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,11 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--map", default=None, metavar="FUSED",
                    help="a fused map every agent starts in (as agent --map) and the fusion joins (as fuse --map): "
                         "OUT/fused is a new map naming FUSED as its parent; FUSED is never written")
-    fixing = p.add_mutually_exclusive_group()
-    fixing.add_argument("--map-fixed", dest="map_fixed", action="store_const", const=True, default=None,
-                        help="--map: hold the map's keyframes fixed (the default when the map is marked final)")
-    fixing.add_argument("--map-refine", dest="map_fixed", action="store_const", const=False,
-                        help="--map: refine the whole graph, the map's keyframes included")
+    add_map_fixing(p)
     p.add_argument("--no-eval", action="store_true", help="skip the evaluation")
     add_run_options(p)
     add_viz_options(p)

@@ -21,8 +21,8 @@ from gtsam_mamd.agent.run import run_agent
 from gtsam_mamd.config import apply_overrides, load_config
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.errors import MapError
-from gtsam_mamd.prior.retrieval_method import choose
 from gtsam_mamd.eval.ate import Trajectory, joint_ate
+from gtsam_mamd.prior.retrieval_method import choose
 from gtsam_mamd.server import PairCache, fuse
 from gtsam_mamd.server import loops
 from gtsam_mamd.server.format import MAP_STATE, REPORT, MapState, open_run

@@ -2,14 +2,22 @@
 
 Torch runs single-threaded in tests: results do not depend on it, several tests start worker
 processes, and on shared machines multi-threaded CPU kernels slow down by orders of magnitude.
+
+The synthetic scene and its agents' submaps are made once per test run, not once per xdist worker:
+they go into the run's shared temporary folder, each piece under its own file lock, and the workers
+take the agents in different orders so that two of them make two agents at once.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
+from typing import Callable
 
 import pytest
 import torch
+from filelock import FileLock
 
 #: The reduced synthetic benchmark used by the end-to-end tests: 3 agents, 120 frames, 128x96.
 SYNTH_SIZE = (128, 96)
@@ -26,33 +34,60 @@ def _single_torch_thread():
     torch.set_num_threads(threads)
 
 
+def _run_dir(tmp_path_factory) -> Path:
+    """The temporary folder all workers of this test run share (pytest's own under xdist)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+def _made_once(path: Path, make: Callable[[Path], None]) -> Path:
+    """``path``, made by ``make(staging)`` by the first worker that asks and renamed into place.
+
+    A worker that finds it in progress waits on its lock; a ``make`` that fails leaves nothing."""
+    with FileLock(str(path) + ".lock"):
+        if not path.exists():
+            staging = path.with_name(path.name + ".partial")
+            shutil.rmtree(staging, ignore_errors=True)
+            make(staging)
+            staging.rename(path)
+    return path
+
+
 @pytest.fixture(scope="session")
 def synth_root(tmp_path_factory) -> Path:
     """A data root holding ``SynthMultiagent/synth_room`` (the ``synth_agentK`` sequences)."""
     from gtsam_mamd.data.synth import generate_scene
 
-    root = tmp_path_factory.mktemp("synth_data")
-    generate_scene(root / "SynthMultiagent", agents=3, frames=SYNTH_FRAMES, size=SYNTH_SIZE, seed=0)
-    return root
+    def make(root: Path) -> None:
+        generate_scene(root / "SynthMultiagent", agents=3, frames=SYNTH_FRAMES, size=SYNTH_SIZE, seed=0)
+
+    return _made_once(_run_dir(tmp_path_factory) / "synth_data", make)
 
 
 @pytest.fixture(scope="session")
 def synth_submaps(synth_root, tmp_path_factory) -> dict[str, Path]:
-    """Submaps of the three synthetic agents with the simulated prior, made once per session."""
+    """Submaps of the three synthetic agents with the simulated prior, made once per test run."""
     from gtsam_mamd.agent.run import run_agent
     from gtsam_mamd.config import load_config
     from gtsam_mamd.data.registry import resolve_sequence
     from gtsam_mamd.prior import make_prior
 
-    out = tmp_path_factory.mktemp("submaps")
+    out = _run_dir(tmp_path_factory) / "submaps"
+    out.mkdir(exist_ok=True)
     cfg = load_config(overrides=SYNTH_OVERRIDES)
-    submaps = {}
-    for k in (1, 2, 3):
-        name = f"synth_agent{k}"
-        run_agent(resolve_sequence(name, data_root=synth_root), out / name, make_prior("simulated", device="cpu"),
-                  cfg, progress=False)
-        submaps[name] = out / name
-    return submaps
+    names = [f"synth_agent{k}" for k in (1, 2, 3)]
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:] or 0)
+    shift = worker % len(names)
+
+    def make(name: str) -> Callable[[Path], None]:
+        def run(staging: Path) -> None:
+            run_agent(resolve_sequence(name, data_root=synth_root), staging, make_prior("simulated", device="cpu"),
+                      cfg, progress=False)
+        return run
+
+    for name in names[shift:] + names[:shift]:
+        _made_once(out / name, make(name))
+    return {name: out / name for name in names}
 
 
 #: Test files whose results go through the tracker's solve and whole agent and server runs on the

@@ -279,7 +279,7 @@ def refine_matches(D11: torch.Tensor, D21: torch.Tensor, p1: torch.Tensor, radiu
                        or int(p1[..., 1].max()) >= H):
         raise ValueError(f"refine_matches: start pixels must lie inside the {W}x{H} image")
     compiled = kernels.compiled("matching", D11, D21, p1)
-    if compiled is not None and d <= MAX_COMPILED_CHANNELS:
+    if compiled is not None and d <= MAX_COMPILED_CHANNELS and radius <= compiled.MAX_RADIUS:
         return _refine_compiled(compiled, D11, D21, p1, radius, dilation_max)
     # Zero padding by the widest reach of one level: a padded candidate scores 0, below the floor,
     # which is the same as skipping candidates outside the image.
@@ -333,7 +333,7 @@ def _refine_compiled(compiled: ModuleType, D11: torch.Tensor, D21: torch.Tensor,
     B, H, W, d = D11.shape
     R = radius * dilation_max
     P = compiled.BLOCK * -(-d // compiled.BLOCK)
-    table = torch.empty((B, H + 2 * R, W + 2 * R, P), dtype=torch.int16)
+    table = torch.empty((B, H + 2 * R + compiled.rows_below(radius, dilation_max), W + 2 * R, P), dtype=torch.int16)
     query = torch.empty((B, H, W, P), dtype=torch.int16)
     out = torch.empty(p1.shape, dtype=torch.int64)
     with kernels.launch():

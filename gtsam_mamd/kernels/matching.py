@@ -137,7 +137,8 @@ def quantise_kernel(D, pad, scale, out):
         D: (B, H, W, d) descriptors, float32 or float64.
         pad: zero pixels around the image (``radius * dilation_max`` for the table, 0 for queries).
         scale: a power of two (so the product is exact), at most 2 ** 15 - 1.
-        out: (B, H + 2 pad, W + 2 pad, P) int16, P >= d; the border and channels d.. are zeroed.
+        out: (B, H + 2 pad + E, W + 2 pad, P) int16, P >= d, E >= 0 (:func:`rows_below` for the
+            table); the border, the E rows below it and channels d.. are zeroed.
     """
     B, H, W, d = D.shape
     Hp = out.shape[1]
@@ -154,25 +155,138 @@ def quantise_kernel(D, pad, scale, out):
                 row[u + pad, ch] = q if x == x else 0
 
 
-@intrinsic
-def _dot_block(typingctx, table, a, query, b):
-    """``sum_i table[a + i] * query[b + i]`` over :data:`BLOCK` int16 elements of two 1-D arrays
-    (unchecked offsets), in int32: one vector multiply and an add reduction, which LLVM lowers for
-    any vector width. Integer sums are exact in any order, so the result is too."""
-    def codegen(context, builder, signature, args):
-        wide = ir.VectorType(ir.IntType(32), BLOCK)
+#: Candidates scored together, down one column of the window (the lanes of one int32 vector).
+LANES = 8
+#: The widest window :func:`refine_kernel` searches (a scan index packs the column in 8 bits).
+MAX_RADIUS = 127
 
-        def load(array_type, array, offset):
-            data = context.make_array(array_type)(context, builder, array).data
-            ptr = builder.bitcast(builder.gep(data, [offset]), ir.VectorType(ir.IntType(16), BLOCK).as_pointer())
+
+def rows_below(radius: int, dilation_max: int) -> int:
+    """Zero table rows :func:`refine_kernel` needs below the image beyond ``radius * dilation_max``:
+    the last group of :data:`LANES` candidates down a column reads past the window's last row."""
+    side = 2 * radius + 1
+    return (-side % LANES) * dilation_max
+
+
+def _splat(builder, value, vector_type):
+    """``value`` in every lane of ``vector_type``."""
+    i32 = ir.IntType(32)
+    one = builder.insert_element(ir.Constant(vector_type, ir.Undefined), value, i32(0))
+    return builder.shuffle_vector(one, ir.Constant(vector_type, ir.Undefined),
+                                  ir.Constant(vector_type, [i32(0)] * vector_type.count))
+
+
+def _lanes(builder, a, start, count):
+    """Lanes ``start .. start + count - 1`` of the vector ``a``."""
+    i32 = ir.IntType(32)
+    return builder.shuffle_vector(a, ir.Constant(a.type, ir.Undefined),
+                                  ir.Constant(ir.VectorType(i32, count), [i32(start + i) for i in range(count)]))
+
+
+def _pair_sums(builder, a, b):
+    """``even(a ++ b) + odd(a ++ b)`` of two equal int32 vectors: the pairwise sums of ``a`` in the
+    first half and those of ``b`` in the second (a horizontal add)."""
+    i32 = ir.IntType(32)
+    n = a.type.count
+    even = ir.Constant(ir.VectorType(i32, n), [i32(2 * i) for i in range(n)])
+    odd = ir.Constant(ir.VectorType(i32, n), [i32(2 * i + 1) for i in range(n)])
+    return builder.add(builder.shuffle_vector(a, b, even), builder.shuffle_vector(a, b, odd))
+
+
+def _quad_pair_sums(builder, a, b):
+    """The pairwise sums of two int32 x 8 vectors within each half (x86's ``phaddd`` on 256 bits):
+    ``[a0+a1, a2+a3, b0+b1, b2+b3, a4+a5, a6+a7, b4+b5, b6+b7]``."""
+    i32 = ir.IntType(32)
+    lanes = ir.VectorType(i32, 8)
+    even = ir.Constant(lanes, [i32(i) for i in (0, 2, 8, 10, 4, 6, 12, 14)])
+    odd = ir.Constant(lanes, [i32(i) for i in (1, 3, 9, 11, 5, 7, 13, 15)])
+    return builder.add(builder.shuffle_vector(a, b, even), builder.shuffle_vector(a, b, odd))
+
+
+def _transpose_sum(builder, sums):
+    """Lane j: the sum of the 8 lanes of ``sums[j]``, for 8 int32 x 8 vectors."""
+    i32 = ir.IntType(32)
+    quads = [_quad_pair_sums(builder, sums[i], sums[i + 1]) for i in range(0, 8, 2)]
+    # lanes of each: [c0 lo, c1 lo, c2 lo, c3 lo, c0 hi, c1 hi, c2 hi, c3 hi] (lo, hi: lanes 0-3, 4-7)
+    halves = [_quad_pair_sums(builder, quads[i], quads[i + 1]) for i in (0, 2)]
+    lo, hi = (builder.shuffle_vector(halves[0], halves[1], ir.Constant(ir.VectorType(i32, 8), [i32(i) for i in mask]))
+              for mask in ((0, 1, 2, 3, 8, 9, 10, 11), (4, 5, 6, 7, 12, 13, 14, 15)))
+    return builder.add(lo, hi)
+
+
+def _reduce(builder, name, vector):
+    """``llvm.vector.reduce.<name>`` of an int32 vector."""
+    i32 = ir.IntType(32)
+    fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(i32, [vector.type]),
+                                        f"llvm.vector.reduce.{name}.v{vector.type.count}i32")
+    return builder.call(fn, [vector])
+
+
+@intrinsic
+def _level_best(typingctx, table, col0, col_step, step, side, query, q, blocks):
+    """The first best candidate of one level's ``side`` x ``side`` window, in u-major scan order.
+
+    Candidate (a, k) starts at ``table[col0 + a col_step + k step]`` and scores
+    ``sum(table[...] * query[q ...])`` over ``blocks`` blocks of :data:`BLOCK` int16 channels, in
+    int32 (exact in any order). :data:`LANES` candidates down a column are scored at once, their
+    sums transposed into one vector, and each lane keeps its first strict maximum; lanes past the
+    column's end read the zero rows of :func:`rows_below` and are dropped. Returns ``(score,
+    256 a + k)`` of the maximum with the smallest scan index (``side`` at most 256). Offsets are
+    unchecked; LLVM lowers the vector code for any vector width (one ``pmaddwd`` per 16 channels
+    and six ``phaddd`` per 8 candidates on AVX2)."""
+    def codegen(context, builder, signature, args):
+        T, col0_, col_step_, step_, side_, Q, q_, blocks_ = args
+        i16, i32, i64 = ir.IntType(16), ir.IntType(32), ir.IntType(64)
+        wide = ir.VectorType(i32, BLOCK)
+        lanes = ir.VectorType(i32, LANES)
+        t_data = context.make_array(signature.args[0])(context, builder, T).data
+        q_data = context.make_array(signature.args[5])(context, builder, Q).data
+
+        def load(base, offset):
+            ptr = builder.bitcast(builder.gep(base, [offset]), ir.VectorType(i16, BLOCK).as_pointer())
             return builder.sext(builder.load(ptr, align=2), wide)
 
-        products = builder.mul(load(signature.args[0], args[0], args[1]), load(signature.args[2], args[2], args[3]))
-        reduce = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.IntType(32), [wide]),
-                                                f"llvm.vector.reduce.add.v{BLOCK}i32")
-        return builder.call(reduce, [products])
+        lane_ids = ir.Constant(lanes, [i32(j) for j in range(LANES)])
+        side32 = builder.trunc(side_, i32)
+        top = cgutils.alloca_once_value(builder, _splat(builder, i32(-2 ** 31), lanes))
+        idx = cgutils.alloca_once_value(builder, ir.Constant(lanes, [i32(0)] * LANES))
+        groups = builder.sdiv(builder.add(side_, i64(LANES - 1)), i64(LANES))
+        zero = ir.Constant(lanes, [i32(0)] * LANES)
+        with cgutils.for_range(builder, side_) as column:
+            col = builder.add(col0_, builder.mul(column.index, col_step_))
+            with cgutils.for_range(builder, groups) as group:
+                g = builder.mul(group.index, i64(LANES))
+                start = builder.add(col, builder.mul(g, step_))
+                starts = [start]
+                for _ in range(LANES - 1):
+                    starts.append(builder.add(starts[-1], step_))
+                acc = [cgutils.alloca_once_value(builder, zero) for _ in range(LANES)]
+                with cgutils.for_range(builder, blocks_) as block:
+                    offset = builder.mul(block.index, i64(BLOCK))
+                    b = load(q_data, builder.add(q_, offset))
+                    for j in range(LANES):
+                        product = builder.mul(load(t_data, builder.add(starts[j], offset)), b)
+                        pairs = _pair_sums(builder, _lanes(builder, product, 0, BLOCK // 2),
+                                           _lanes(builder, product, BLOCK // 2, BLOCK // 2))
+                        folded = builder.add(_lanes(builder, pairs, 0, LANES), _lanes(builder, pairs, LANES, LANES))
+                        builder.store(builder.add(builder.load(acc[j]), folded), acc[j])
+                score = _transpose_sum(builder, [builder.load(a) for a in acc])
+                k = builder.add(_splat(builder, builder.trunc(g, i32), lanes), lane_ids)
+                score = builder.select(builder.icmp_signed("<", k, _splat(builder, side32, lanes)), score,
+                                       _splat(builder, i32(-2 ** 31), lanes))
+                best = builder.load(top)
+                better = builder.icmp_signed(">", score, best)
+                builder.store(builder.select(better, score, best), top)
+                scan = builder.add(_splat(builder, builder.trunc(builder.shl(column.index, i64(8)), i32), lanes), k)
+                builder.store(builder.select(better, scan, builder.load(idx)), idx)
+        best = builder.load(top)
+        level_top = _reduce(builder, "smax", best)
+        tied = builder.icmp_signed("==", best, _splat(builder, level_top, lanes))
+        first = _reduce(builder, "smin",
+                        builder.select(tied, builder.load(idx), _splat(builder, i32(2 ** 31 - 1), lanes)))
+        return context.make_tuple(builder, signature.return_type, [level_top, first])
 
-    return nt.int32(table, a, query, b), codegen
+    return nt.UniTuple(nt.int32, 2)(table, col0, col_step, step, side, query, q, blocks), codegen
 
 
 @njit([(nt.int16[:, :, :, ::1], nt.int16[:, :, :, ::1], nt.int64[:, :, ::1], nt.int64, nt.int64, nt.int32, nt.int64,
@@ -180,19 +294,22 @@ def _dot_block(typingctx, table, a, query, b):
 def refine_kernel(table, query, p1, radius, dilation_max, floor, strip, out):
     """Coarse-to-fine descriptor search of ``refine_matches`` on integer descriptors.
 
-    Each pixel runs all its levels in turn; pixels go in column strips of ``strip`` pixels, row
-    after row, so that the table rows one strip's levels read stay in cache.
+    Each pixel runs all its levels in turn (:func:`_level_best`, the torch path's scan order and
+    first maximum); pixels go in column strips of ``strip`` pixels, row after row, so that the table
+    rows one strip's levels read stay in cache.
 
     Args:
-        table: (B, H + 2R, W + 2R, P) int16 descriptors of image 1 (:func:`quantise_kernel`,
-            R = radius * dilation_max, P a multiple of :data:`BLOCK`); query: (B, H, W, P) int16
-            descriptors of image 2.
+        table: (B, H + 2R + E, W + 2R, P) int16 descriptors of image 1 (:func:`quantise_kernel`,
+            R = radius * dilation_max, E = :func:`rows_below`, P a multiple of :data:`BLOCK`);
+            query: (B, H, W, P) int16 descriptors of image 2.
         p1: (B, N, 2) int64 start pixels (u, v), inside the image; radius, dilation_max: the
             window; floor: the starting best score; strip: strip width in pixels.
         out: (B, N, 2) int64 refined pixels.
     """
     B, H, W, P = query.shape
     R = radius * dilation_max
+    side = 2 * radius + 1
+    blocks = P // BLOCK
     Hp, Wp = table.shape[1], table.shape[2]
     T = table.reshape(table.size)
     Q = query.reshape(query.size)
@@ -206,20 +323,11 @@ def refine_kernel(table, query, p1, radius, dilation_max, floor, strip, out):
                 u0, v0 = p1[b, n, 0], p1[b, n, 1]
                 best = floor
                 for dilation in range(dilation_max, 0, -1):
-                    top = np.int32(-2147483648)
-                    bu, bv = u0, v0
-                    step = dilation * Wp * P  # one candidate down
-                    for a in range(-radius, radius + 1):  # u-major scan, as the torch path's offsets
-                        uu = u0 + a * dilation
-                        row = ((b * Hp + v0 - radius * dilation + R) * Wp + uu + R) * P
-                        for k in range(-radius, radius + 1):
-                            score = _dot_block(T, row, Q, q)
-                            for i in range(BLOCK, P, BLOCK):
-                                score = np.int32(score + _dot_block(T, row + i, Q, q + i))
-                            if score > top:
-                                top, bu, bv = score, uu, v0 + k * dilation
-                            row += step
+                    col0 = ((b * Hp + v0 - radius * dilation + R) * Wp + u0 - radius * dilation + R) * P
+                    top, first = _level_best(T, col0, dilation * P, dilation * Wp * P, side, Q, q, blocks)
                     if top > best:
-                        best, u0, v0 = top, bu, bv
+                        best = top
+                        u0 += ((first >> 8) - radius) * dilation
+                        v0 += ((first & 255) - radius) * dilation
                 out[b, n, 0] = u0
                 out[b, n, 1] = v0

@@ -78,6 +78,22 @@ def test_refinement_float32_identical_to_torch(pair32):
             assert torch.equal(ref, out)
 
 
+@pytest.mark.parametrize("d", [3, 40])
+def test_refinement_ties_go_to_the_first_candidate_in_scan_order(d):
+    """Blocky descriptors tie exactly over whole windows, across the kernel's lanes and columns;
+    windows of one, two and three lane groups down a column, one and two channel blocks."""
+    H, W = 40, 56
+    v, u = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    label = (u // 4 + 2 * (v // 3)) % 3
+    D = torch.nn.functional.normalize(torch.nn.functional.one_hot(label, d).float() + 0.1, dim=-1)[None]
+    rng = torch.Generator().manual_seed(1)
+    p1 = torch.stack((torch.randint(0, W, (1, H * W), generator=rng),
+                      torch.randint(0, H, (1, H * W), generator=rng)), dim=-1)
+    for radius, dilation in ((1, 1), (3, 5), (4, 2), (8, 1), (11, 1)):
+        ref, out = both(lambda: refine_matches(D, D.roll(1, 2), p1, radius, dilation))
+        assert torch.equal(ref, out), (radius, dilation)
+
+
 def test_refinement_treats_nan_descriptors_as_zero(pair32):
     D11 = pair32.D11.clone()
     D11[0, 10:20, 30:50] = float("nan")

@@ -18,6 +18,9 @@ Both backends track the same frames in one run, alternating frame by frame (``ke
 ``torch`` vs ``auto``), so that the load of a shared machine hits both alike; the table gives
 their ratio per stage. Without numba only the torch path runs.
 
+The time between those stages is itemised too: the match weights and masks (``weights``), the
+keyframe test with the frame's points moved for fusion (``keyframe``), and the rest (``other``).
+
 Each stage is also set against its work (LM pixel-iterations, candidate scores, Gauss-Newton
 match-iterations, map pixels: :func:`work`), as ns per unit, the GB/s of the bytes each unit
 must read and the operations per second it does, and the run is repeated with
@@ -63,6 +66,9 @@ from gtsam_mamd.timing import StageTimer  # noqa: E402
 
 GATHERS = ("index_select", "grid_sampler", "gather", "index.Tensor")
 STAGES = ("matching", "refinement", "tracking", "fusion")
+#: The tracker's stages between those: the match weights and masks (``weights``), and the keyframe
+#: test with the frame's points moved for fusion (``keyframe``); ``other`` is what remains.
+REST = ("weights", "keyframe")
 
 
 class ByteCounter(TorchDispatchMode):
@@ -159,7 +165,8 @@ class Session:
         self.T_guess = self.kf.T_wc
         self.H, self.W = frames[0].shape
         self.out: dict[str, list[float]] = {k: [] for k in ("wall", "prior", "match_total", "tracking", "fusion",
-                                                            "matching", "refinement", "iterations")}
+                                                            "weights", "keyframe", "matching", "refinement",
+                                                            "iterations")}
 
     def step(self, f: Frame) -> None:
         """Track frame f and time matching's two parts apart on the same pair."""
@@ -181,7 +188,8 @@ class Session:
             with timer.stage("matching-refine"):
                 refine_matches(pred.D_ii[None], pred.D_ji[None], p1, cfg.matching.radius, cfg.matching.dilation_max)
         for key, stage in (("prior", "prior"), ("match_total", "matching"), ("tracking", "tracking"),
-                           ("fusion", "fusion"), ("matching", "matching-lm"), ("refinement", "matching-refine")):
+                           ("fusion", "fusion"), ("weights", "weights"), ("keyframe", "keyframe test"),
+                           ("matching", "matching-lm"), ("refinement", "matching-refine")):
             self.out[key].append(timer.seconds[stage] - before.get(stage, 0.0))
 
 
@@ -203,7 +211,7 @@ def summary(r: dict[str, list[float]]) -> dict[str, float]:
     best["tracking_per_iteration"] = float(np.min(np.array(r["tracking"]) / np.maximum(r["iterations"], 1)))
     wall = np.array(r["wall"]) - np.array(r["prior"])
     best["total"] = float(np.min(wall))
-    best["other"] = float(np.min(wall - np.array(r["match_total"]) - np.array(r["tracking"]) - np.array(r["fusion"])))
+    best["other"] = float(np.min(wall - sum(np.array(r[k]) for k in ("match_total", "tracking", "fusion") + REST)))
     return best
 
 
@@ -278,7 +286,7 @@ def main() -> None:
         print("numba is not installed (pip install gtsam-mamd[fast]): the compiled columns repeat the torch path")
     print(f"{'stage':14s}{'torch ms':>10s}{'compiled':>10s}{'speed-up':>10s}{'torch MB':>10s}{'torch GB/s':>12s}"
           f"{'of copy':>9s}   compiled against its work")
-    for k in STAGES + ("other", "total"):
+    for k in STAGES + REST + ("other", "total"):
         line = f"{k:14s}{t[k] * 1e3:10.1f}{c[k] * 1e3:10.1f}{t[k] / c[k]:9.1f}x"
         if k in traffic:
             gbs = traffic[k] / (t[k] or float("nan")) / 1e9
@@ -300,7 +308,7 @@ def main() -> None:
     bottleneck = max(STAGES, key=lambda k: c[k])
     print(json.dumps({"bench": "frontend", "size": f"{W}x{H}", "frames": n, "threads": torch.get_num_threads(),
                       "cpu": info["cpu"], "compiled": "auto" in r,
-                      **{f"{k}_ms": round(c[k] * 1e3, 2) for k in STAGES + ("other", "total")},
+                      **{f"{k}_ms": round(c[k] * 1e3, 2) for k in STAGES + REST + ("other", "total")},
                       **{f"torch_{k}_ms": round(t[k] * 1e3, 2) for k in STAGES + ("total",)},
                       **{f"speedup_{k}": round(t[k] / c[k], 2) for k in STAGES + ("total",)},
                       **{f"{k}_ns_per_{units[k][1].replace('-', '_')}": round(c[k] / units[k][0] * 1e9, 3)

@@ -45,8 +45,9 @@ def keyframe_fractions(valid_kf: torch.Tensor, idx_f2k: torch.Tensor, valid_matc
         at least one valid match lands on.
     """
     match_frac = float(valid_kf.float().mean())
-    unique_frac = float(torch.unique(idx_f2k[valid_match]).numel()) / n_pixels
-    return match_frac, unique_frac
+    hit = torch.zeros(n_pixels, dtype=torch.bool, device=idx_f2k.device)
+    hit[idx_f2k[valid_match]] = True  # a scatter, not a sort: linear in the pixels
+    return match_frac, float(hit.sum()) / n_pixels
 
 
 def is_new_keyframe(match_frac: float, unique_frac: float, threshold: float = 0.333) -> bool:

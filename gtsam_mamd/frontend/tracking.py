@@ -141,13 +141,14 @@ class FrameTracker:
                             self.idx_init, self.matching)
             idx, valid_match = res.idx[0], res.valid[0]
             self.idx_init = res.idx
-            X_ff = self.model.points(pred.X_ii, frame.camera.K).reshape(-1, 3)
-            q = torch.sqrt(pred.Q_ii.reshape(-1)[idx] * pred.Q_ji.reshape(-1))
-            C_f = pred.C_ii.reshape(-1)[idx]
-            C_k = keyframe.pointmap.C_mean.reshape(-1)
-            valid_kf = valid_match & (q > cfg.Q_conf)
-            valid_opt = valid_kf & (C_f > cfg.C_conf) & (C_k > cfg.C_conf)
-            match_frac = float(valid_opt.float().mean())
+            with self.timer.stage("weights"):
+                X_ff = self.model.points(pred.X_ii, frame.camera.K).reshape(-1, 3)
+                q = torch.sqrt(pred.Q_ii.reshape(-1)[idx] * pred.Q_ji.reshape(-1))
+                C_f = pred.C_ii.reshape(-1)[idx]
+                C_k = keyframe.pointmap.C_mean.reshape(-1)
+                valid_kf = valid_match & (q > cfg.Q_conf)
+                valid_opt = valid_kf & (C_f > cfg.C_conf) & (C_k > cfg.C_conf)
+                match_frac = float(valid_opt.float().mean())
             if match_frac < cfg.min_match_frac:
                 return TrackResult(False, f"match fraction {match_frac:.3f} < {cfg.min_match_frac}",
                                    keyframe.T_wc @ T_kf, T_kf, match_frac, idx_f2k=idx)
@@ -166,12 +167,13 @@ class FrameTracker:
             T_kf = T_new
             if moved < REASSOC_TOL or agrees:
                 break
-        T_t = torch.as_tensor(T_kf, dtype=pred.X_ji.dtype, device=pred.X_ji.device)
-        match_frac_k, unique_frac = keyframe_fractions(valid_kf, idx, valid_match, H * W)
-        new_kf = is_new_keyframe(match_frac_k, unique_frac, cfg.match_frac_thresh)
-        out = TrackResult(True, "", keyframe.T_wc @ T_kf, T_kf, match_frac, unique_frac, new_kf,
-                          pred.X_ii, pred.C_ii, idx, sol.iterations, sol.damped,
-                          keyframe_overlap(match_frac_k, unique_frac), (sim3.act(T_t, pred.X_ji), pred.C_ji))
+        with self.timer.stage("keyframe test"):
+            T_t = torch.as_tensor(T_kf, dtype=pred.X_ji.dtype, device=pred.X_ji.device)
+            match_frac_k, unique_frac = keyframe_fractions(valid_kf, idx, valid_match, H * W)
+            new_kf = is_new_keyframe(match_frac_k, unique_frac, cfg.match_frac_thresh)
+            out = TrackResult(True, "", keyframe.T_wc @ T_kf, T_kf, match_frac, unique_frac, new_kf,
+                              pred.X_ii, pred.C_ii, idx, sol.iterations, sol.damped,
+                              keyframe_overlap(match_frac_k, unique_frac), (sim3.act(T_t, pred.X_ji), pred.C_ji))
         if fuse:
             self.fuse(keyframe, out)
         return out

@@ -25,7 +25,9 @@ the resident memory against the frame count and its growth after frame 500, and 
 and online against the whole-graph run's. ``--full-frames`` shortens the whole-graph run; the
 online ATEs are then compared at that frame, as the poses stood.
 
-    python bench/agent.py --long [--quick] [--frames N] [--window 12] [--full-every 25]
+    python bench/agent.py --long [--quick] [--frames N] [--window 12] [--full-every 25] [--settings bounded]
+
+``--settings bounded`` leaves today's rule out, for runs too long for it (its graph grows with the passes).
 
 ``--window`` and ``--full-every`` take several values to sweep every (W, M) pair against the one full run.
 """
@@ -245,13 +247,14 @@ def _ms_per_frame(run: dict, lo: int, hi: int) -> float:
 
 
 def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[list[int]],
-              frames: Optional[int] = None, full_frames: Optional[int] = None) -> None:
+              frames: Optional[int] = None, full_frames: Optional[int] = None,
+              settings: Optional[list[str]] = None) -> None:
     from gtsam_mamd.config import load_config
     from gtsam_mamd.data.synth import generate_scene
 
     opt = load_config().local_opt
     grid = [(w, m, name) for w in (windows or [opt.window]) for m in (full_every or [opt.full_every])
-            for name in LONG_SETTINGS]
+            for name in (settings or LONG_SETTINGS)]
     size = LONG_SIZE
     frames = frames or (480 if quick else 3000)
     full_frames = min(full_frames or frames, frames)
@@ -360,6 +363,8 @@ def main() -> None:
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     ap.add_argument("--full-frames", type=int, default=None,
                     help="--long: frames of the whole-graph reference run (default: --frames)")
+    ap.add_argument("--settings", nargs="+", choices=sorted(LONG_SETTINGS), default=None,
+                    help="--long: the windowed runs' settings (default: both; the whole-graph run is always bounded)")
     ap.add_argument("--long-child", nargs=7, metavar=("ROOT", "SIZE", "W", "M", "FRAMES", "ATE_AT", "SETTING"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -374,7 +379,7 @@ def main() -> None:
         return
     print_machine()
     if args.long:
-        long_main(args.quick, args.window, args.full_every, args.frames, args.full_frames)
+        long_main(args.quick, args.window, args.full_every, args.frames, args.full_frames, args.settings)
         return
     from gtsam_mamd.data.synth import generate_scene
 

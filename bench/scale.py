@@ -19,7 +19,7 @@ the fusion's peak resident memory (sampled every 50 ms) and its growth over the 
 fused, the payload cache's peak bytes and decodes, and the matched pairs' bytes (the other state
 that grows with the keyframes, not under the budget). ``--quick``: 4 agents, 48 keyframes.
 
-    python bench/scale.py --keyframes 5000 [--agents 16] [--budget 64] [--steps 3] [--quick]
+    python bench/scale.py --keyframes 5000 [--agents 16] [--budget 64] [--steps 3] [--together] [--quick]
 """
 
 from __future__ import annotations
@@ -109,13 +109,24 @@ def fuse_child(out: str, urls: list[str], overrides: tuple[str, ...] = OVERRIDES
             "payload_cache": res.report["payload_cache"], "pair_cache_mb": pairs.nbytes / MB}
 
 
-def child(out: Path, urls: list[str], overrides: tuple[str, ...]) -> dict:
-    """:func:`fuse_child` in a fresh process (its peak memory is its own)."""
-    proc = subprocess.run([sys.executable, __file__, "--fuse-child", str(out), *urls,
-                           *[a for o in overrides for a in ("--override", o)]], capture_output=True, text=True)
+def start_child(out: Path, urls: list[str], overrides: tuple[str, ...]) -> subprocess.Popen:
+    """:func:`fuse_child` started in a fresh process (its peak memory is its own)."""
+    return subprocess.Popen([sys.executable, __file__, "--fuse-child", str(out), *urls,
+                             *[a for o in overrides for a in ("--override", o)]],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finish_child(proc: subprocess.Popen, n: int) -> dict:
+    """The figures of a :func:`start_child` process fusing ``n`` submaps, once it ends."""
+    out, err = proc.communicate()
     if proc.returncode != 0:
-        sys.exit(f"fusion of {len(urls)} submaps failed:\n{proc.stderr[-3000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+        sys.exit(f"fusion of {n} submaps failed:\n{err[-3000:]}")
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def child(out: Path, urls: list[str], overrides: tuple[str, ...]) -> dict:
+    """:func:`fuse_child` in a fresh process, waited for."""
+    return finish_child(start_child(out, urls, overrides), len(urls))
 
 
 def one_fleet(n: int, frames: int, tmp: Path) -> dict:
@@ -140,8 +151,9 @@ def one_fleet(n: int, frames: int, tmp: Path) -> dict:
     return {"agents": n, "agents_s": agents_s, "run_s": agents_s + fused["fuse_s"], **fused}
 
 
-def memory_run(total: int, agents: int, budget_mb: float, steps: int, tmp: Path) -> dict:
-    """Peak server memory against keyframes fused, unbounded and with the budget (see the docstring)."""
+def memory_run(total: int, agents: int, budget_mb: float, steps: int, tmp: Path, together: bool = False) -> dict:
+    """Peak server memory against keyframes fused, unbounded and with the budget (see the docstring);
+    with ``together`` the two fusions of a size run at once (their CPU times and memory stay their own)."""
     from bench.fuse import make_submap
     from gtsam_mamd.config import load_config
     from gtsam_mamd.data.synth import generate_scene
@@ -165,8 +177,12 @@ def memory_run(total: int, agents: int, budget_mb: float, steps: int, tmp: Path)
     rows = []
     for n in sizes:
         row = {"agents": n}
-        for label, extra in (("unbounded", ()), ("budget", (f"server.memory_budget={budget_mb}",))):
-            r = child(tmp / f"fused{n}_{label}", urls[:n], MEMORY_OVERRIDES + extra)
+        settings = (("unbounded", ()), ("budget", (f"server.memory_budget={budget_mb}",)))
+        started = {label: start_child(tmp / f"fused{n}_{label}", urls[:n], MEMORY_OVERRIDES + extra)
+                   for label, extra in settings} if together else {}
+        for label, extra in settings:
+            r = (finish_child(started[label], n) if together
+                 else child(tmp / f"fused{n}_{label}", urls[:n], MEMORY_OVERRIDES + extra))
             row["keyframes"] = r["keyframes"]
             row[label] = {"fuse_s": r["fuse_s"], "cpu_s": r["cpu_s"], "rss_mb": r["rss_fusion_peak_mb"],
                           "rss_growth_mb": r["rss_fusion_peak_mb"] - r["rss_before_mb"], "edges_s": r["timings"]["edges"],
@@ -228,6 +244,8 @@ def main() -> None:
     ap.add_argument("--agents", type=int, default=16, help="agents of the memory run (1 to 16)")
     ap.add_argument("--budget", type=float, default=64.0, help="server.memory_budget of the memory run, MB")
     ap.add_argument("--steps", type=int, default=3, help="fleet sizes of the memory run, up to all its agents")
+    ap.add_argument("--together", action="store_true",
+                    help="the memory run's two fusions of a size at once (wall time shared, CPU time and memory their own)")
     ap.add_argument("--fuse-child", nargs="+", help=argparse.SUPPRESS)
     ap.add_argument("--override", action="append", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -239,7 +257,7 @@ def main() -> None:
     if args.keyframes is not None:
         total, agents, steps = (48, 4, 2) if args.quick else (args.keyframes, min(16, args.agents), args.steps)
         with tempfile.TemporaryDirectory() as tmp:
-            run = memory_run(total, agents, args.budget, steps, Path(tmp))
+            run = memory_run(total, agents, args.budget, steps, Path(tmp), args.together)
         print(json.dumps({"memory": print_memory(run)}))
         return
     fleet, frames = ([2, 4], 24) if args.quick else ([2, 4, 8, 16], 40)

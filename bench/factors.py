@@ -7,6 +7,10 @@
 2. Compressed (8-row) against uncompressed (4N-row) RayFactors: linearisation throughput and one
    Levenberg-Marquardt iteration on a chain of keyframes (default 20 keyframes, 10,000 matches
    per edge).
+3. One Levenberg-Marquardt step on graphs of 250 to 2000 keyframes (a chain and two loop edges per
+   keyframe, 200 matches per edge): GTSAM's optimiser, whose every Python-factor call copies all
+   the ``Values``, against :mod:`factors.optimizers`, which takes the same step without the copies;
+   the step times, their ratio and each one's growth exponent against the keyframes.
 
     python bench/factors.py [--quick]
 """
@@ -28,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.machine import print_machine  # noqa: E402
 from factors import PixelDepthFactor, RayFactor, fast, sim3  # noqa: E402
 from factors.kernels import ray_dist_residual  # noqa: E402
+from factors.optimizers import LevenbergMarquardt  # noqa: E402
 
 
 def chain_problem(n_kf: int, n_match: int, seed: int = 0):
@@ -47,6 +52,44 @@ def chain_problem(n_kf: int, n_match: int, seed: int = 0):
     for k, T in enumerate(poses):
         init.insert(k, sim3.to_gtsam(T if k == 0 else sim3.retract(T, rng.normal(size=7) * 0.01)))
     return edges, init, poses[0]
+
+
+def loop_graph(n_kf: int, n_match: int = 200, loops: int = 2, seed: int = 0):
+    """A chain of ``n_kf`` keyframes with ``loops`` edges from each to random earlier keyframes, one
+    RayFactor per edge, keyframe 0 held by a prior; returns the graph and perturbed initial values."""
+    rng = np.random.default_rng(seed)
+    poses = [sim3.make(gtsam.Rot3.Ypr(0.3 * np.sin(0.05 * k), 0.02, 0.0).matrix(),
+                       [np.cos(0.01 * k), np.sin(0.01 * k), 0.01 * k], 1.0) for k in range(n_kf)]
+    pairs = [(k, k + 1) for k in range(n_kf - 1)]
+    pairs += [(int(i), j) for j in range(2, n_kf) for i in rng.choice(j - 1, min(loops, j - 1), replace=False)]
+    g = gtsam.NonlinearFactorGraph()
+    g.add(gtsam.PriorFactorSimilarity3(0, sim3.to_gtsam(poses[0]), gtsam.noiseModel.Isotropic.Sigma(7, 1e-6)))
+    for i, j in pairs:
+        z = rng.uniform(1.0, 5.0, n_match)
+        X_j = np.column_stack([rng.uniform(-0.6, 0.6, (n_match, 2)) * z[:, None], z])
+        X_i = sim3.act(sim3.relative(poses[i], poses[j]), X_j) + rng.normal(size=X_j.shape) * 1e-3
+        g.add(RayFactor(i, j, X_i, X_j, rng.uniform(1.5, 3.0, n_match)))
+    init = gtsam.Values()
+    for k, T in enumerate(poses):
+        init.insert(k, sim3.to_gtsam(T if k == 0 else sim3.retract(T, rng.normal(size=7) * 0.01)))
+    return g, init
+
+
+def large_graph_section(sizes) -> dict:
+    """One LM step at each size: GTSAM's optimiser and :class:`factors.optimizers.LevenbergMarquardt`."""
+    rows = {}
+    for n in sizes:
+        g, init = loop_graph(n)
+        theirs = best_of(lambda: gtsam.LevenbergMarquardtOptimizer(g, init).iterate(), 2)
+        ours = best_of(lambda: LevenbergMarquardt(g, init).iterate(), 2)
+        a, b = gtsam.LevenbergMarquardtOptimizer(g, init), LevenbergMarquardt(g, init)
+        a.iterate()
+        b.iterate()
+        same = b.values().equals(a.values(), 1e-9)
+        rows[n] = {"factors": g.size(), "gtsam_step_s": theirs, "ours_step_s": ours, "ratio": theirs / ours,
+                   "same_step": same}
+        print(f"  {n} keyframes: GTSAM {theirs:.3f} s, factors.optimizers {ours:.3f} s", file=sys.stderr)
+    return rows
 
 
 def build_graph(edges, T0, compress: bool) -> gtsam.NonlinearFactorGraph:
@@ -130,6 +173,7 @@ def main() -> None:
     ap.add_argument("--matches", type=int, default=10000)
     args = ap.parse_args()
     n_kf, n_match = (5, 2000) if args.quick else (args.keyframes, args.matches)
+    large_sizes = (100, 200) if args.quick else (250, 500, 1000, 2000)
     print_machine()
     torch.set_num_threads(1)
     sizes = (10, 50000)
@@ -171,6 +215,17 @@ def main() -> None:
         c, u = rows["compressed"][key], rows["uncompressed"][key]
         ratio = (c / u if key == "linearize_matches_per_s" else u / c) if c and u else float("nan")
         print(f"{label:22s}" + fmt.format(c) + fmt.format(u) + f"{ratio:9.2f}")
+    big = large_graph_section(large_sizes)
+    print("\none LM step on a chain with 2 loop edges per keyframe (200 matches per edge): GTSAM's optimiser "
+          "against factors.optimizers")
+    print(f"{'keyframes':>9s}{'factors':>9s}{'GTSAM s':>10s}{'ours s':>9s}{'ratio':>7s}{'same step':>10s}")
+    for n, r in big.items():
+        print(f"{n:9d}{r['factors']:9d}{r['gtsam_step_s']:10.3f}{r['ours_step_s']:9.3f}{r['ratio']:7.2f}"
+              f"{str(r['same_step']):>10s}")
+    ns = list(big)
+    growth = {k: float(np.polyfit(np.log(ns), np.log([big[n][k] for n in ns]), 1)[0]) for k in ("gtsam_step_s", "ours_step_s")}
+    print(f"growth exponent against keyframes: GTSAM {growth['gtsam_step_s']:.2f}, factors.optimizers "
+          f"{growth['ours_step_s']:.2f}")
     speedup = rows["uncompressed"]["lm_iteration_s"] / rows["compressed"]["lm_iteration_s"]
     small, large = fixed[sizes[0]], fixed[sizes[1]]
     headline = {f"{be}_linearize_us_{n}": fixed[n][be]["ray_linearize"] * 1e6 for n in sizes for be in fixed[n]
@@ -184,7 +239,11 @@ def main() -> None:
                       "uncompressed_linearize_matches_per_s": rows["uncompressed"]["linearize_matches_per_s"],
                       "compressed_lm_iteration_s": rows["compressed"]["lm_iteration_s"],
                       "uncompressed_lm_iteration_s": rows["uncompressed"]["lm_iteration_s"],
-                      "lm_iteration_speedup": speedup}))
+                      "lm_iteration_speedup": speedup,
+                      "large_graph_keyframes": ns, "large_graph_step_ratio": [round(big[n]["ratio"], 2) for n in ns],
+                      "large_graph_growth_gtsam": round(growth["gtsam_step_s"], 2),
+                      "large_graph_growth_ours": round(growth["ours_step_s"], 2),
+                      "large_graph_same_step": all(r["same_step"] for r in big.values())}))
 
 
 if __name__ == "__main__":

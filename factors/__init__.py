@@ -13,6 +13,7 @@ from .dense_factor import DenseMatchFactor, dense_factor_of
 from .gnc import GncOptimizer, GncParams
 from .inputs import DEFAULT_EFFECTIVE_MATCHES
 from .isam2 import isam2_params
+from .optimizers import GaussNewton, LevenbergMarquardt, LevenbergMarquardtParams, optimize_as_gtsam
 from .kernels import normal_equations, pixel_logdepth_residual, ray_dist_residual, robust_cost
 from .pixel_depth_factor import AnchoredPixelDepthFactor, PixelDepthFactor
 from .ray_factor import AnchoredRayFactor, RayFactor
@@ -21,6 +22,7 @@ from .sim3 import act, from_gtsam, inverse, psi, relative, to_gtsam
 __all__ = [
     "RayFactor", "AnchoredRayFactor", "PixelDepthFactor", "AnchoredPixelDepthFactor", "DenseMatchFactor",
     "dense_factor_of", "DEFAULT_EFFECTIVE_MATCHES", "GncOptimizer", "GncParams", "isam2_params",
+    "LevenbergMarquardt", "GaussNewton", "LevenbergMarquardtParams", "optimize_as_gtsam",
     "ray_dist_residual", "pixel_logdepth_residual", "normal_equations", "robust_cost",
     "act", "inverse", "relative", "psi", "to_gtsam", "from_gtsam", "umeyama", "ransac_umeyama",
 ]

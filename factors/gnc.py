@@ -33,6 +33,7 @@ import gtsam
 import numpy as np
 
 from .dense_factor import DenseMatchFactor, dense_factor_of
+from .optimizers import optimize_as_gtsam
 
 BaseParams = Union[gtsam.LevenbergMarquardtParams, gtsam.GaussNewtonParams]
 #: Degrees of freedom of a dense factor's GNC residual: the relative Sim(3) pose it measures.
@@ -178,10 +179,7 @@ class GncOptimizer:
         return g
 
     def _solve(self, graph: gtsam.NonlinearFactorGraph) -> gtsam.Values:
-        p = self.params.baseOptimizerParams
-        if isinstance(p, gtsam.GaussNewtonParams):
-            return gtsam.GaussNewtonOptimizer(graph, self.initial, p).optimize()
-        return gtsam.LevenbergMarquardtOptimizer(graph, self.initial, p).optimize()
+        return optimize_as_gtsam(graph, self.initial, self.params.baseOptimizerParams)
 
     def _errors(self, values: gtsam.Values) -> np.ndarray:
         """GNC's residual ``u2`` of each factor: its error, or a dense factor's error above its best fit."""

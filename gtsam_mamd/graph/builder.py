@@ -10,9 +10,10 @@ of freedom. With the model's ``fix_scale`` (metric priors) every other keyframe 
 ``gtsam.PriorFactorSimilarity3`` that holds its log-scale at 0 (sigma :data:`SCALE_SIGMA`) and leaves
 rotation and translation free (sigma :data:`FREE_SIGMA`), and the solved scales are set to exactly 1.
 The graph is rebuilt for every solve, because the canonical pointmaps keep changing as frames are
-fused; the solver then runs from the current poses: GTSAM's Levenberg-Marquardt (``solver: lm``), or
-undamped Gauss-Newton (``solver: gn``, GTSAM's ``GaussNewtonOptimizer``) as MASt3R-SLAM's CUDA
-backend runs it (``mast3r_slam/backend/src/gn_kernels.cu``). Both stop after ``max_iters`` steps or
+fused; the solver then runs from the current poses: Levenberg-Marquardt with GTSAM's rules
+(``solver: lm``), or undamped Gauss-Newton (``solver: gn``) as MASt3R-SLAM's CUDA backend runs it
+(``mast3r_slam/backend/src/gn_kernels.cu``), both from :mod:`factors.optimizers`, which take GTSAM's
+steps without copying the ``Values`` for every Python factor (linear, not quadratic, in the graph). Both stop after ``max_iters`` steps or
 once a step's norm (all free poses' tangent vectors stacked) falls below ``delta_norm``; LM also
 stops when the error decreases by less than :data:`LM_RELATIVE_TOL` of itself.
 """
@@ -28,6 +29,7 @@ import torch
 
 from factors import PixelDepthFactor, RayFactor, sim3
 from factors.dense_factor import DenseMatchFactor
+from factors.optimizers import GaussNewton, LevenbergMarquardt, LevenbergMarquardtParams
 from gtsam_mamd.config import LocalOptConfig
 from gtsam_mamd.errors import ConfigError
 from gtsam_mamd.frontend.residual import ResidualModel
@@ -95,18 +97,12 @@ def edge_factors(edge: Edge, kf_i: Keyframe, kf_j: Keyframe, key_i: int, key_j: 
     return [f for f in out if f is not None]
 
 
-def _optimizer(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, solver: str):
+def _optimizer(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, solver: str) -> GaussNewton | LevenbergMarquardt:
     """The optimiser of ``local_opt.solver``; the loop of :func:`solve_graph` decides when it stops."""
     if solver == "gn":
-        params = gtsam.GaussNewtonParams()
-        params.setRelativeErrorTol(0.0)
-        params.setAbsoluteErrorTol(0.0)
-        return gtsam.GaussNewtonOptimizer(graph, values, params)
+        return GaussNewton(graph, values)
     if solver == "lm":
-        params = gtsam.LevenbergMarquardtParams()
-        params.setRelativeErrorTol(LM_RELATIVE_TOL)
-        params.setAbsoluteErrorTol(0.0)
-        return gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+        return LevenbergMarquardt(graph, values, LevenbergMarquardtParams(relative_error_tol=LM_RELATIVE_TOL))
     raise ConfigError(f"local_opt.solver: unknown solver '{solver}'; choose one of {', '.join(SOLVERS)}")
 
 
@@ -119,19 +115,15 @@ def solve_graph(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, solver:
     decreases by less than :data:`LM_RELATIVE_TOL` of itself.
     """
     opt = _optimizer(graph, values, solver)
-    error = graph.error(values)
     for _ in range(int(max_iters)):
-        before = gtsam.Values(opt.values())  # a copy: the optimiser replaces its state on iterate()
+        before, error = opt.values(), opt.error()  # iterate() replaces the values, never changes them
         opt.iterate()
-        after = gtsam.Values(opt.values())
-        step = float(np.linalg.norm(before.localCoordinates(after).vector()))
-        new_error = graph.error(after)
+        step = float(np.linalg.norm(before.localCoordinates(opt.values()).vector()))
         if step < delta_norm:
             break
-        if solver == "lm" and (error - new_error) < LM_RELATIVE_TOL * error:
+        if solver == "lm" and (error - opt.error()) < LM_RELATIVE_TOL * error:
             break
-        error = new_error
-    return gtsam.Values(opt.values()), int(opt.iterations())
+    return opt.values(), int(opt.iterations())
 
 
 @dataclass

@@ -107,7 +107,7 @@ local_opt:
   sigma_pixel: 1.0
   sigma_depth: 10.0
   huber: 1.345
-  solver: lm  # lm (GTSAM's Levenberg-Marquardt) | gn (undamped Gauss-Newton, MASt3R-SLAM)
+  solver: lm  # lm (Levenberg-Marquardt, GTSAM's rules) | gn (undamped Gauss-Newton, MASt3R-SLAM)
   delta_norm: 1.0e-8  # stop once a step's norm is below this (both solvers)
   pixel_border: -10
   depth_eps: 1.0e-6

@@ -23,7 +23,7 @@ class LocalOptConfig:
     sigma_pixel: float = 1.0
     sigma_depth: float = 10.0
     huber: float = 1.345
-    #: ``lm`` (GTSAM's Levenberg-Marquardt) or ``gn`` (undamped Gauss-Newton, MASt3R-SLAM).
+    #: ``lm`` (Levenberg-Marquardt, GTSAM's rules) or ``gn`` (undamped Gauss-Newton, MASt3R-SLAM).
     solver: str = "lm"
     #: A solve stops once a step's norm (all free poses' tangents stacked) is below this.
     delta_norm: float = 1e-8

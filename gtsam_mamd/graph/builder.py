@@ -44,7 +44,7 @@ SCALE_SIGMA = 1e-5
 FREE_SIGMA = 1e4
 
 
-#: ``local_opt.solver`` values: GTSAM's Levenberg-Marquardt, or undamped Gauss-Newton (MASt3R-SLAM).
+#: ``local_opt.solver`` values: Levenberg-Marquardt with GTSAM's rules, or undamped Gauss-Newton (MASt3R-SLAM).
 SOLVERS = ("lm", "gn")
 #: LM's relative-error stopping tolerance.
 LM_RELATIVE_TOL = 1e-6

@@ -95,6 +95,8 @@ tracking:
   reuse_radius: 1.5  # reuse: candidates within this many times max(distance to the reference, median spacing) ...
   reuse_angle: 45.0  # ... and this many degrees of viewing direction ...
   reuse_tries: 3  # ... at most this many, nearest first
+  reuse_overlap: 0.4  # reuse: the overlap an existing keyframe needs to become the reference (>= match_frac_thresh)
+  reuse_solve_every: 10  # reuse: solve the whole graph after every this many switches without a loop edge (0: never)
 
 local_opt:
   pin: 1

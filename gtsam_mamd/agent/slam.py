@@ -112,6 +112,8 @@ class AgentStats:
     loop_edges_dropped: int = 0
     #: times the tracker switched its reference to an existing keyframe instead of making a new one
     reuses: int = 0
+    #: whole-graph solves after switches of reference (``tracking.reuse_solve_every``)
+    reuse_solves: int = 0
     #: frames placed in the base map (the first one, and each after a loss with ``localize_only``)
     placements: int = 0
     #: loop edges from map keyframes to the agent's own, mapping in a map
@@ -265,7 +267,9 @@ class AgentSLAM:
         if not ids:
             return None
         self.payloads.require(ids)
-        found = self.tracker.best_reference(frame, [self.keyframes[k] for k in ids], T_wf)
+        # mapping, a reference must overlap well (else a new keyframe is better); localising, any that passes
+        min_overlap = cfg.match_frac_thresh if self.localize_only else cfg.reuse_overlap
+        found = self.tracker.best_reference(frame, [self.keyframes[k] for k in ids], T_wf, min_overlap)
         if found is None:
             self.release_inactive()
             return None
@@ -274,15 +278,19 @@ class AgentSLAM:
         self.stats.reuses += 1
         if not self.localize_only:
             self.tracker.fuse(kf, res)
-            self._close_loop(old, kf.id)
+            every = self.cfg.tracking.reuse_solve_every
+            if not self._close_loop(old, kf.id) and every > 0 and self.stats.reuses % every == 0:
+                self._solve(full=True)
+                self.stats.reuse_solves += 1
         self.release_inactive()
         return FrameRecord(frame.index, frame.timestamp, kf.id, res.T_kf, FrameStatus.TRACKED)
 
-    def _close_loop(self, a: int, b: int) -> None:
+    def _close_loop(self, a: int, b: int) -> bool:
         """After a switch of reference from keyframe ``a`` to ``b``: a loop edge between them when they have
-        none and it reaches ``local_opt.min_match_frac``, then a solve, so that the graph learns the revisit."""
+        none and it reaches ``local_opt.min_match_frac``, then a solve, so that the graph learns the revisit.
+        Returns whether it solved."""
         if any({e.i, e.j} == {a, b} for e in self.edges):
-            return
+            return False
         i, j = sorted((a, b))
         self.stats.loop_candidates += 1
         loops = [e for e in self._match([self.keyframes[i]], self.keyframes[j], EdgeKind.LOOP)
@@ -291,6 +299,7 @@ class AgentSLAM:
             self.stats.loop_edges += len(loops)
             self._add_loops(loops)
             self._solve()
+        return bool(loops)
 
     def _spacing(self) -> float:
         """Median distance between the camera centres of sequential keyframes, or with ``localize_only``

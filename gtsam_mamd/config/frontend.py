@@ -66,6 +66,17 @@ class TrackingConfig:
     reuse_angle: float = 45.0
     #: ... at most this many, nearest first, are tried.
     reuse_tries: int = 3
+    #: ``reuse``: the overlap (as the keyframe rule measures it) an existing keyframe needs to become the
+    #: reference (at least ``match_frac_thresh``): one that only just passes the rule tracks worse than a
+    #: new keyframe. On 3000 frames of revisits (``bench/agent.py --long``, 96x72) 0.4 to 0.575 all give 13
+    #: keyframes and 2.20 cm, the rule's 0.333 12 and 2.6 cm, 0.65 21 and 2.22 cm; at 64x48 0.5 makes 20
+    #: keyframes in three passes where one makes 13 (tests/agent/test_reuse.py), so the plateau's low
+    #: end (docs/benchmarks.md).
+    reuse_overlap: float = 0.4
+    #: ``reuse``: after every this many switches of reference that add no loop edge, the whole graph is
+    #: solved again (its size is bounded by the place): the loop edges of the keyframes made since, which
+    #: a windowed solve holds at fixed neighbours, then reach every pose. 0: never.
+    reuse_solve_every: int = 10
 
 
 @dataclass

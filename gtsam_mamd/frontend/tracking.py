@@ -186,11 +186,12 @@ class FrameTracker:
             keyframe.pointmap.update(*res.fusion, self.cfg.filtering_mode, self.cfg.filtering_score)
         res.fusion = None
 
-    def best_reference(self, frame: Frame, candidates: Sequence[Keyframe], T_wf_guess: np.ndarray
-                       ) -> Optional[tuple[Keyframe, TrackResult]]:
+    def best_reference(self, frame: Frame, candidates: Sequence[Keyframe], T_wf_guess: np.ndarray,
+                       min_overlap: float) -> Optional[tuple[Keyframe, TrackResult]]:
         """Track ``frame`` against each candidate keyframe from the pose guess (camera-to-world), from
-        fresh matches and without fusing, and keep the best that passes the keyframe rule
-        (:func:`~gtsam_mamd.frontend.keyframes.choose_reference`).
+        fresh matches and without fusing, and keep the one of largest overlap that reaches
+        ``min_overlap`` (at least the keyframe rule's threshold;
+        :func:`~gtsam_mamd.frontend.keyframes.choose_reference`).
 
         Returns:
             (keyframe, result) of the chosen one, unfused, with the tracker's matches set to its
@@ -203,7 +204,8 @@ class FrameTracker:
             res = self.track(frame, kf, T_wf_guess, fuse=False)
             if res.ok:
                 results[kf.id] = (kf, res, self.idx_init)
-        best = choose_reference({k: r.overlap for k, (_, r, _) in results.items()}, self.cfg.match_frac_thresh)
+        best = choose_reference({k: r.overlap for k, (_, r, _) in results.items()},
+                                max(self.cfg.match_frac_thresh, min_overlap))
         if best is None:
             self.idx_init = kept
             return None

@@ -98,21 +98,23 @@ def test_windowed_problem_stays_bounded_as_passes_grow():
     assert grown[1][1] > 2 * grown[0][1], grown
 
 
-def _revisit(root, rule: str) -> tuple[AgentSLAM, list[int]]:
-    """The path played forwards, backwards, forwards; returns the agent and its keyframe count after each pass."""
+def _revisit(root, rule: str) -> tuple[AgentSLAM, list[int], list[tuple[int, int]]]:
+    """The path played forwards, backwards, forwards; returns the agent, its keyframe count after each
+    pass and its (switches of reference, solves) after each pass."""
     cfg = load_config(overrides=("dataset.img_size=64", "local_opt.pixel_stride=2", f"tracking.keyframe_rule={rule}",
                                  "local_opt.window=4", "local_opt.full_every=0", "local_opt.max_loop_edges=3"))
     seq = open_sequence(resolve_sequence("synth_agent1", data_root=root), cfg.dataset)
     path = [f for f, _ in network_frames(seq, cfg)]
     slam = AgentSLAM(make_prior("simulated", device="cpu"), cfg)
-    counts, n = [], 0
+    counts, solves, n = [], [], 0
     for p in range(PASSES):
         for k in (range(len(path)) if p % 2 == 0 else range(len(path) - 1, -1, -1)):
             slam.process(dataclasses.replace(path[k], index=n, timestamp=0.1 * n, encoding=None))
             n += 1
         counts.append(len(slam.keyframes))
+        solves.append((slam.stats.reuses, slam.stats.solves))
     slam.finish()
-    return slam, counts
+    return slam, counts, solves
 
 
 @pytest.fixture(scope="module")
@@ -126,11 +128,16 @@ def revisit_root(tmp_path_factory):
 
 @pytest.mark.slow
 def test_a_revisiting_run_reuses_keyframes_and_the_reference_rule_does_not(revisit_root):
-    slam, counts = _revisit(revisit_root, "reuse")
+    slam, counts, solves = _revisit(revisit_root, "reuse")
     assert slam.stats.lost == 0 and slam.stats.reuses > 0
     assert counts[-1] <= 1.5 * counts[0], counts
+    # the revisits reach the graph: every 10th switch solves around the new reference unless its loop edge did
+    every = load_config().tracking.reuse_solve_every
+    assert slam.stats.reuses >= every, f"too few switches to test the periodic solve: {slam.stats.reuses}"
+    assert 1 <= slam.stats.reuse_solves <= slam.stats.reuses // every, slam.stats
+    assert solves[-1][1] - solves[0][1] >= slam.stats.reuse_solves - solves[0][0] // every, solves
     loops = [e for e in slam.edges if e.kind == EdgeKind.LOOP]
     assert all(sum(k in (e.i, e.j) for e in loops) <= 3 for k in range(len(slam.keyframes)))
-    ref, ref_counts = _revisit(revisit_root, "new")
+    ref, ref_counts, _ = _revisit(revisit_root, "new")
     assert ref.stats.reuses == 0
     assert ref_counts[1] > ref_counts[0] and ref_counts[2] > ref_counts[1], ref_counts  # new keyframes every pass

@@ -14,7 +14,7 @@ time (stage ``viz``) and the recording's size. Goal: at most 10 % slower.
 ``--long`` measures long runs instead: one synthetic agent over 3000 frames at 96x72 (``--quick``:
 480; ``--frames``, e.g. 10000) with the ``simulated`` prior and ``local_opt.pixel_stride=2``, its
 120-frame path played forwards and backwards again and again (a long stay in one room: every pass
-revisits the same places). Each in its own process, side by side: today's rule (``reference``:
+revisits the same places). Each in its own process, side by side: MASt3R-SLAM's rule (``reference``:
 MASt3R-SLAM's keyframe rule, a new keyframe on every pass; loop neighbours free in the window with
 all their edges; every loop edge kept; all runs at once) and the bounded one (``bounded``: reuse of nearby keyframes,
 loop neighbours fixed, at most 8 loop edges a keyframe), both with the windowed solve (``local_opt.window``
@@ -26,8 +26,9 @@ and online against the whole-graph run's. ``--full-frames`` shortens the whole-g
 online ATEs are then compared at that frame, as the poses stood.
 
     python bench/agent.py --long [--quick] [--frames N] [--window 12] [--full-every 25] [--settings bounded]
+        [--set tracking.reuse_overlap=0.5]
 
-``--settings bounded`` leaves today's rule out, for runs too long for it (its graph grows with the passes).
+``--settings bounded`` leaves the reference rule out, for runs too long for it (its graph grows with the passes).
 
 ``--window`` and ``--full-every`` take several values to sweep every (W, M) pair against the one full run.
 """
@@ -146,16 +147,16 @@ def _rss_mb() -> float:
 
 #: Most loop edges a keyframe keeps in ``--long``'s bounded setting.
 BOUNDED_LOOP_EDGES = 8
-#: ``--long``'s two keyframe and window settings: today's (MASt3R-SLAM's keyframe rule, loop neighbours free
-#: with all their edges, every loop edge kept; the defaults) and the bounded one (reuse, loop neighbours
-#: fixed, at most :data:`BOUNDED_LOOP_EDGES` loop edges a keyframe).
+#: ``--long``'s two keyframe and window settings: the reference (MASt3R-SLAM's keyframe rule, loop neighbours
+#: free with all their edges, every loop edge kept; the defaults) and the bounded one (reuse, loop
+#: neighbours fixed, at most :data:`BOUNDED_LOOP_EDGES` loop edges a keyframe).
 LONG_SETTINGS = {"reference": ("tracking.keyframe_rule=new", "local_opt.window_loops=free", "local_opt.max_loop_edges=0"),
                  "bounded": ("tracking.keyframe_rule=reuse", "local_opt.window_loops=fixed",
                              f"local_opt.max_loop_edges={BOUNDED_LOOP_EDGES}")}
 
 
 def long_child(data_root: str, size: int, window: int, full_every: int, frames: int, ate_at: int,
-               setting: str) -> dict:
+               setting: str, overrides: tuple[str, ...] = ()) -> dict:
     """One long agent run in this process with one of :data:`LONG_SETTINGS`: per-keyframe solve seconds,
     RSS and wall time against frames, ATE at the end and, online (the poses as they stand then,
     before any final solve), after ``ate_at`` frames."""
@@ -173,7 +174,7 @@ def long_child(data_root: str, size: int, window: int, full_every: int, frames: 
 
     torch.set_num_threads(1)
     cfg = load_config(overrides=(f"dataset.img_size={size}", "local_opt.pixel_stride=2", f"local_opt.window={window}",
-                                 f"local_opt.full_every={full_every}", *LONG_SETTINGS[setting]))
+                                 f"local_opt.full_every={full_every}", *LONG_SETTINGS[setting], *overrides))
     seq = open_sequence(resolve_sequence("synth_agent1", data_root=data_root), cfg.dataset)
     timer = StageTimer()
     slam = AgentSLAM(make_prior("simulated", device="cpu"), cfg, 0, timer)
@@ -248,7 +249,7 @@ def _ms_per_frame(run: dict, lo: int, hi: int) -> float:
 
 def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[list[int]],
               frames: Optional[int] = None, full_frames: Optional[int] = None,
-              settings: Optional[list[str]] = None) -> None:
+              settings: Optional[list[str]] = None, overrides: tuple[str, ...] = ()) -> None:
     from gtsam_mamd.config import load_config
     from gtsam_mamd.data.synth import generate_scene
 
@@ -266,7 +267,8 @@ def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[li
         # all runs at once, each in its own process: they share the machine alike, and a long bench ends sooner
         procs = {(w, m, name): subprocess.Popen([sys.executable, __file__, "--long-child", tmp, str(size[0]), str(w),
                                                  str(m), str(full_frames if w == 0 else frames), str(full_frames),
-                                                 name], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                                 name, *overrides], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                                text=True)
                  for w, m, name in grid + [(0, 0, "bounded")]}
         for (w, m, name), proc in procs.items():
             out, err = proc.communicate()
@@ -280,11 +282,11 @@ def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[li
         return "full" if w == 0 else f"{name[:3]} {w}/{m}"
 
     print(f"\nsynth_agent1, {size[0]}x{size[1]}, {frames} frames (its 120-frame path back and forth), simulated "
-          "prior, local_opt.pixel_stride=2, 1 torch thread; ref: today's rule (a new keyframe whenever the overlap "
+          "prior, local_opt.pixel_stride=2, 1 torch thread; ref: MASt3R-SLAM's rule (a new keyframe whenever the overlap "
           "falls, loop neighbours free with all their edges, every loop edge kept); bou: the bounded one (reuse "
           f"of nearby keyframes, loop neighbours fixed, at most {BOUNDED_LOOP_EDGES} loop edges a keyframe); W/M: W "
           "keyframes free, a full solve every M keyframes and at the end; full: the bounded rule with the whole "
-          f"graph at every keyframe, over {full_frames} frames")
+          f"graph at every keyframe, over {full_frames} frames" + (f"; --set {' '.join(overrides)}" if overrides else ""))
     print(f"  ATE: at the end of each run; online: after {full_frames} frames, the poses as they stood then; "
           f"/full: against the full run's; flat: largest deviation of the solve time per keyframe from its median, "
           f"keyframe {kf_from} to the end; RSS growth: frame {warm} to the end")
@@ -317,7 +319,7 @@ def long_main(quick: bool, windows: Optional[list[int]], full_every: Optional[li
         near = [min(rss[key], key=lambda f: abs(f - n)) for key in runs]
         print("    " + f"{n:>10}" + "".join(f"{rss[key][f]:>12.1f}" if abs(f - n) <= n // 10 else f"{'-':>12}"
                                           for key, f in zip(runs, near)))
-    headline = {"long": True, "size": list(size), "frames": frames, "full_frames": full_frames,
+    headline = {"long": True, "size": list(size), "frames": frames, "full_frames": full_frames, "set": list(overrides),
                 "ate_full_m": round(full["ate_sim3_m"], 5), "ate_online_full_m": round(full["ate_online_m"], 5),
                 "runs": []}
     for key, r in runs.items():
@@ -365,8 +367,9 @@ def main() -> None:
                     help="--long: frames of the whole-graph reference run (default: --frames)")
     ap.add_argument("--settings", nargs="+", choices=sorted(LONG_SETTINGS), default=None,
                     help="--long: the windowed runs' settings (default: both; the whole-graph run is always bounded)")
-    ap.add_argument("--long-child", nargs=7, metavar=("ROOT", "SIZE", "W", "M", "FRAMES", "ATE_AT", "SETTING"),
-                    help=argparse.SUPPRESS)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="--long: a config override for every run (e.g. tracking.reuse_overlap=0.5), repeatable")
+    ap.add_argument("--long-child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         prior, root, size, out, *rest = args.child
@@ -374,12 +377,14 @@ def main() -> None:
         print(json.dumps(child(prior, root, int(size), out, **extra)))
         return
     if args.long_child:
-        root, size, w, m, frames, ate_at, setting = args.long_child
-        print(json.dumps(long_child(root, int(size), int(w), int(m), int(frames), int(ate_at), setting)))
+        root, size, w, m, frames, ate_at, setting, *overrides = args.long_child
+        print(json.dumps(long_child(root, int(size), int(w), int(m), int(frames), int(ate_at), setting,
+                                    tuple(overrides))))
         return
     print_machine()
     if args.long:
-        long_main(args.quick, args.window, args.full_every, args.frames, args.full_frames, args.settings)
+        long_main(args.quick, args.window, args.full_every, args.frames, args.full_frames, args.settings,
+                  tuple(args.set))
         return
     from gtsam_mamd.data.synth import generate_scene
 

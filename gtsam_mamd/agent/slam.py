@@ -7,8 +7,9 @@ docs/fidelity.md), single-threaded and deterministic:
 - **TRACKING**: each frame is tracked against the current (reference) keyframe and fused into it.
   When the keyframe rule fires, with ``tracking.keyframe_rule: reuse`` the tracker first tries the
   existing keyframes near the frame's pose that retrieval and the covisibility graph propose
-  (:meth:`AgentSLAM._reuse`) and switches its reference to the best one that passes the same rule;
-  a loop edge between the two references (when they have none) then tells the graph of the revisit.
+  (:meth:`AgentSLAM._reuse`) and switches its reference to the best one that reaches
+  ``tracking.reuse_overlap``; a loop edge between the two references (when they have none), and
+  every ``tracking.reuse_solve_every`` switches a whole-graph solve, then tell the graph of the revisit.
   Otherwise (always with ``new``, MASt3R-SLAM's rule) the frame becomes a keyframe with the
   pointmap of its tracking pass; it gets an edge to the reference it was tracked against (always
   kept) and to the keyframes retrieval proposes (kept when both directions reach

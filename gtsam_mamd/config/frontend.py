@@ -53,10 +53,11 @@ class TrackingConfig:
     #: pose, ends at the same pose (holo_agent1: the same ATE; four allowed rounds made 1.11 per frame).
     reassoc_iters: int = 1
     #: ``new``: a new keyframe whenever the overlap falls (MASt3R-SLAM); ``reuse``: first switch to the
-    #: best nearby keyframe (proposed by retrieval and the covisibility graph) that passes the same
-    #: test. Default from ``bench/agent.py --long --quick`` (480 frames of revisits): ``reuse`` keeps 13
-    #: keyframes against 57 and flat solve time and memory, but its ATE is 1.18x at the end and 1.87x
-    #: online that of ``new`` (docs/benchmarks.md), so ``new`` stays the default.
+    #: best nearby keyframe (proposed by retrieval and the covisibility graph) that reaches
+    #: ``reuse_overlap``. On 3000 frames of revisits (``bench/agent.py --long``) ``reuse`` keeps 13
+    #: keyframes against 351 at 2.20 against 2.02 cm ATE, but as the default it fails seven accuracy
+    #: tests on the synthetic multi-agent scenes (reconstruction F-score 0.60, fewer loop edges), so
+    #: ``new`` stays the default (docs/benchmarks.md).
     keyframe_rule: KeyframeRule = "new"
     #: ``reuse``: keyframes whose camera centre lies within this many times the local scale of the
     #: current estimate (the larger of its distance to the reference keyframe and the median

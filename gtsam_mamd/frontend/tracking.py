@@ -14,8 +14,8 @@ One call of :meth:`FrameTracker.track` processes frame f against the current key
 6. the keyframe rule decides whether f becomes the next keyframe.
 
 :meth:`FrameTracker.best_reference` tracks a frame against several existing keyframes without
-fusing and keeps the best one that passes the keyframe rule (``tracking.keyframe_rule: reuse``; a
-mode that localises in a fixed map can call it alone).
+fusing and keeps the best one that reaches a given overlap (``tracking.keyframe_rule: reuse``, and
+localising in a fixed map).
 
 Priors whose cross-view prediction depends on the pose guess (``rgbd``) repeat 1-4 with the
 updated pose, up to ``tracking.reassoc_iters`` times (projective ICP). When such a prior also

@@ -8,7 +8,7 @@
    Levenberg-Marquardt iteration on a chain of keyframes (default 20 keyframes, 10,000 matches
    per edge).
 3. One Levenberg-Marquardt step on graphs of 250 to 2000 keyframes (a chain and two loop edges per
-   keyframe, 200 matches per edge): GTSAM's optimiser, whose every Python-factor call copies all
+   keyframe to keyframes among the 40 before it, 200 matches per edge): GTSAM's optimiser, whose every Python-factor call copies all
    the ``Values``, against :mod:`factors.optimizers`, which takes the same step without the copies;
    the step times, their ratio and each one's growth exponent against the keyframes.
 
@@ -54,14 +54,17 @@ def chain_problem(n_kf: int, n_match: int, seed: int = 0):
     return edges, init, poses[0]
 
 
-def loop_graph(n_kf: int, n_match: int = 200, loops: int = 2, seed: int = 0):
-    """A chain of ``n_kf`` keyframes with ``loops`` edges from each to random earlier keyframes, one
-    RayFactor per edge, keyframe 0 held by a prior; returns the graph and perturbed initial values."""
+def loop_graph(n_kf: int, n_match: int = 200, loops: int = 2, reach: int = 40, seed: int = 0):
+    """A chain of ``n_kf`` keyframes with ``loops`` edges from each to random keyframes among the
+    ``reach`` before it (revisits of the place around it: the elimination stays linear, so that the
+    copies are what grows), one RayFactor per edge, keyframe 0 held by a prior; returns the graph and
+    perturbed initial values."""
     rng = np.random.default_rng(seed)
     poses = [sim3.make(gtsam.Rot3.Ypr(0.3 * np.sin(0.05 * k), 0.02, 0.0).matrix(),
                        [np.cos(0.01 * k), np.sin(0.01 * k), 0.01 * k], 1.0) for k in range(n_kf)]
     pairs = [(k, k + 1) for k in range(n_kf - 1)]
-    pairs += [(int(i), j) for j in range(2, n_kf) for i in rng.choice(j - 1, min(loops, j - 1), replace=False)]
+    pairs += [(int(i), j) for j in range(2, n_kf)
+              for i in max(0, j - 1 - reach) + rng.choice(min(j - 1, reach), min(loops, j - 1), replace=False)]
     g = gtsam.NonlinearFactorGraph()
     g.add(gtsam.PriorFactorSimilarity3(0, sim3.to_gtsam(poses[0]), gtsam.noiseModel.Isotropic.Sigma(7, 1e-6)))
     for i, j in pairs:
@@ -216,7 +219,7 @@ def main() -> None:
         ratio = (c / u if key == "linearize_matches_per_s" else u / c) if c and u else float("nan")
         print(f"{label:22s}" + fmt.format(c) + fmt.format(u) + f"{ratio:9.2f}")
     big = large_graph_section(large_sizes)
-    print("\none LM step on a chain with 2 loop edges per keyframe (200 matches per edge): GTSAM's optimiser "
+    print("\none LM step on a chain with 2 loop edges per keyframe within 40 (200 matches per edge): GTSAM's optimiser "
           "against factors.optimizers")
     print(f"{'keyframes':>9s}{'factors':>9s}{'GTSAM s':>10s}{'ours s':>9s}{'ratio':>7s}{'same step':>10s}")
     for n, r in big.items():

@@ -94,8 +94,8 @@ class _Optimizer:
             before = self._error
             self.iterate()
             decrease = before - self._error
-            if (self._error <= error_tol or decrease <= absolute_error_tol or decrease <= self.relative_error_tol * before
-                    or not np.isfinite(self._error)):
+            if (self._error <= error_tol or decrease <= absolute_error_tol
+                    or decrease <= self.relative_error_tol * before or not np.isfinite(self._error)):
                 break
         return self._values
 
@@ -131,7 +131,8 @@ class LevenbergMarquardt(_Optimizer):
         models: dict[int, tuple[np.ndarray, np.ndarray, gtsam.noiseModel.Isotropic]] = {}
         for key, dim in self._dims:
             if dim not in models:
-                models[dim] = (np.eye(dim), np.zeros(dim), gtsam.noiseModel.Isotropic.Sigma(dim, 1.0 / np.sqrt(self.lambda_)))
+                sigma = 1.0 / np.sqrt(self.lambda_)
+                models[dim] = (np.eye(dim), np.zeros(dim), gtsam.noiseModel.Isotropic.Sigma(dim, sigma))
             A, b, model = models[dim]
             damped.push_back(gtsam.JacobianFactor(key, A, b, model))
         return damped

@@ -97,7 +97,8 @@ def edge_factors(edge: Edge, kf_i: Keyframe, kf_j: Keyframe, key_i: int, key_j: 
     return [f for f in out if f is not None]
 
 
-def _optimizer(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, solver: str) -> GaussNewton | LevenbergMarquardt:
+def _optimizer(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, solver: str
+               ) -> GaussNewton | LevenbergMarquardt:
     """The optimiser of ``local_opt.solver``; the loop of :func:`solve_graph` decides when it stops."""
     if solver == "gn":
         return GaussNewton(graph, values)

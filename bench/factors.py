@@ -8,9 +8,10 @@
    Levenberg-Marquardt iteration on a chain of keyframes (default 20 keyframes, 10,000 matches
    per edge).
 3. One Levenberg-Marquardt step on graphs of 250 to 2000 keyframes (a chain and two loop edges per
-   keyframe to keyframes among the 40 before it, 200 matches per edge): GTSAM's optimiser, whose every Python-factor call copies all
-   the ``Values``, against :mod:`factors.optimizers`, which takes the same step without the copies;
-   the step times, their ratio and each one's growth exponent against the keyframes.
+   keyframe to keyframes among the 40 before it, 200 matches per edge): GTSAM's optimiser, whose
+   every Python-factor call copies all the ``Values``, against :mod:`factors.optimizers`, which takes
+   the same step without the copies; the step times, their ratio and each one's growth exponent
+   against the keyframes.
 
     python bench/factors.py [--quick]
 """
@@ -226,7 +227,8 @@ def main() -> None:
         print(f"{n:9d}{r['factors']:9d}{r['gtsam_step_s']:10.3f}{r['ours_step_s']:9.3f}{r['ratio']:7.2f}"
               f"{str(r['same_step']):>10s}")
     ns = list(big)
-    growth = {k: float(np.polyfit(np.log(ns), np.log([big[n][k] for n in ns]), 1)[0]) for k in ("gtsam_step_s", "ours_step_s")}
+    growth = {k: float(np.polyfit(np.log(ns), np.log([big[n][k] for n in ns]), 1)[0])
+              for k in ("gtsam_step_s", "ours_step_s")}
     print(f"growth exponent against keyframes: GTSAM {growth['gtsam_step_s']:.2f}, factors.optimizers "
           f"{growth['ours_step_s']:.2f}")
     speedup = rows["uncompressed"]["lm_iteration_s"] / rows["compressed"]["lm_iteration_s"]

@@ -13,8 +13,8 @@ from .dense_factor import DenseMatchFactor, dense_factor_of
 from .gnc import GncOptimizer, GncParams
 from .inputs import DEFAULT_EFFECTIVE_MATCHES
 from .isam2 import isam2_params
-from .optimizers import GaussNewton, LevenbergMarquardt, LevenbergMarquardtParams, optimize_as_gtsam
 from .kernels import normal_equations, pixel_logdepth_residual, ray_dist_residual, robust_cost
+from .optimizers import GaussNewton, LevenbergMarquardt, LevenbergMarquardtParams, optimize_as_gtsam
 from .pixel_depth_factor import AnchoredPixelDepthFactor, PixelDepthFactor
 from .ray_factor import AnchoredRayFactor, RayFactor
 from .sim3 import act, from_gtsam, inverse, psi, relative, to_gtsam

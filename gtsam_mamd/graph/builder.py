@@ -13,9 +13,10 @@ The graph is rebuilt for every solve, because the canonical pointmaps keep chang
 fused; the solver then runs from the current poses: Levenberg-Marquardt with GTSAM's rules
 (``solver: lm``), or undamped Gauss-Newton (``solver: gn``) as MASt3R-SLAM's CUDA backend runs it
 (``mast3r_slam/backend/src/gn_kernels.cu``), both from :mod:`factors.optimizers`, which take GTSAM's
-steps without copying the ``Values`` for every Python factor (linear, not quadratic, in the graph). Both stop after ``max_iters`` steps or
-once a step's norm (all free poses' tangent vectors stacked) falls below ``delta_norm``; LM also
-stops when the error decreases by less than :data:`LM_RELATIVE_TOL` of itself.
+steps without copying the ``Values`` for every Python factor (linear, not quadratic, in the graph).
+Both stop after ``max_iters`` steps or once a step's norm (all free poses' tangent vectors stacked)
+falls below ``delta_norm``; LM also stops when the error decreases by less than
+:data:`LM_RELATIVE_TOL` of itself.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ SCALE_SIGMA = 1e-5
 FREE_SIGMA = 1e4
 
 
-#: ``local_opt.solver`` values: Levenberg-Marquardt with GTSAM's rules, or undamped Gauss-Newton (MASt3R-SLAM).
+#: ``local_opt.solver`` values: Levenberg-Marquardt (GTSAM's rules), or undamped Gauss-Newton (MASt3R-SLAM).
 SOLVERS = ("lm", "gn")
 #: LM's relative-error stopping tolerance.
 LM_RELATIVE_TOL = 1e-6

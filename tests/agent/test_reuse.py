@@ -131,7 +131,7 @@ def test_a_revisiting_run_reuses_keyframes_and_the_reference_rule_does_not(revis
     slam, counts, solves = _revisit(revisit_root, "reuse")
     assert slam.stats.lost == 0 and slam.stats.reuses > 0
     assert counts[-1] <= 1.5 * counts[0], counts
-    # the revisits reach the graph: every 10th switch solves around the new reference unless its loop edge did
+    # the revisits reach the graph: every 10th switch solves the whole graph, unless its loop edge solved
     every = load_config().tracking.reuse_solve_every
     assert slam.stats.reuses >= every, f"too few switches to test the periodic solve: {slam.stats.reuses}"
     assert 1 <= slam.stats.reuse_solves <= slam.stats.reuses // every, slam.stats

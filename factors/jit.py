@@ -46,6 +46,10 @@ log = logging.getLogger(__name__)
 
 #: Environment variable naming the cache root (the kernels go under ``ROOT/kernels``).
 CACHE_ENV = "GTSAM_MAMD_CACHE_DIR"
+#: numba's threading layers in the order tried for parallel kernels, unless
+#: ``$NUMBA_THREADING_LAYER_PRIORITY`` says otherwise: OpenMP, else numba's own pthreads; TBB last, since
+#: numba refuses (with a warning) the TBB releases that many systems still ship.
+LAYER_PRIORITY = ("omp", "workqueue", "tbb")
 #: numba is importable (the ``fast`` extra is installed); nothing is imported until a kernel is used.
 NUMBA_AVAILABLE = importlib.util.find_spec("numba") is not None
 #: Name of the stamp a finished build writes into its module directory.
@@ -99,6 +103,8 @@ def njit(signatures: Optional[Sequence[Any]] = None, **options: Any) -> Callable
                            "inter-process cache lock); import the kernel module through it")
     import numba
 
+    if options.get("parallel") and "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
+        numba.config.THREADING_LAYER_PRIORITY = list(LAYER_PRIORITY)
     options = dict(options, cache=_building.cache)
     if signatures is None:
         return numba.njit(**options)

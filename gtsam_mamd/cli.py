@@ -7,7 +7,7 @@ import importlib
 import sys
 from typing import Callable, Optional, Sequence
 
-from gtsam_mamd import __version__
+from gtsam_mamd import __version__, threads
 from gtsam_mamd.errors import MamdError
 
 Command = Callable[[argparse.Namespace], int]
@@ -29,9 +29,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _size_thread_pools(argv: Optional[Sequence[str]]) -> None:
+    """Size the compute pools (:mod:`gtsam_mamd.threads`) from ``--threads`` before the commands'
+    modules import torch; a malformed value is left for the full parser to report."""
+    threads.passive_wait()
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--threads", default=None)
+    known, _ = pre.parse_known_args(argv)
+    if known.threads is not None and known.threads.strip().isdigit() and int(known.threads) >= 1:
+        threads.limit(int(known.threads))
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     if hasattr(sys.stdout, "reconfigure"):  # summaries reach a pipe or log file line by line, as they happen
         sys.stdout.reconfigure(line_buffering=True)
+    _size_thread_pools(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Optional[Command] = getattr(args, "func", None)

@@ -20,7 +20,7 @@ DESIGN = ROOT / "docs" / "design.md"
 #: The floors, bottom first; a room imports only rooms on floors below its own.
 FLOORS: tuple[tuple[str, ...], ...] = (
     ("factors", "retrieval", "gtsam_mamd", "gtsam_mamd.errors", "gtsam_mamd.kinds", "gtsam_mamd.timing",
-     "gtsam_mamd.progress", "gtsam_mamd._alias"),
+     "gtsam_mamd.progress", "gtsam_mamd.threads", "gtsam_mamd._alias"),
     ("gtsam_mamd.kernels", "gtsam_mamd.observe", "gtsam_mamd.palette", "gtsam_mamd.cluster", "gtsam_mamd.factors",
      "gtsam_mamd.retrieval"),
     ("gtsam_mamd.config",),

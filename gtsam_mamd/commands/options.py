@@ -26,7 +26,18 @@ def add_command(sub: argparse._SubParsersAction, name: str,
     first, _, rest = doc.partition("\n\n")
     p = sub.add_parser(name, help=first[:1].lower() + first[1:].rstrip("."), description=" ".join(rest.split()))
     p.set_defaults(func=func)
+    p.add_argument("--threads", type=_threads, default=None, metavar="N",
+                   help="CPU threads of each compute pool of this process (torch, OpenMP, numba, BLAS, "
+                        "OpenCV); default: every core. Give 1 to each of several processes that share a "
+                        "machine; 'run' and 'demo' give each agent cores // workers themselves")
     return p
+
+
+def _threads(text: str) -> int:
+    """``--threads``: a whole number >= 1."""
+    if not text.strip().isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return int(text)
 
 
 def add_data_root(p: argparse.ArgumentParser, what: str = "dataset root") -> None:

@@ -111,13 +111,12 @@ def launch() -> Iterator[int]:
     """Hold the launch lock and set numba's worker count to torch's intra-op threads (capped by
     numba's pool) for a block that runs compiled kernels; yields that count.
 
-    numba runs on its ``workqueue`` layer: its own pthreads, which leave torch's OpenMP runtime
-    (and so ``torch.get_num_threads()``) alone, but which must not be entered by two Python
-    threads at once, hence the lock.
+    numba's threading layer is its own default choice (OpenMP where available). The lock keeps two
+    Python threads from launching at once, which its ``workqueue`` layer does not support. The
+    pools' sizes themselves are set per process (:mod:`gtsam_mamd.threads`).
     """
     import numba
 
-    numba.config.THREADING_LAYER = "workqueue"
     with _launch_lock:
         n = max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
         numba.set_num_threads(n)

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Optional
 if TYPE_CHECKING:
     from gtsam_mamd.config import Config
 
+from gtsam_mamd import threads
 from gtsam_mamd.viz.hooks import VizOptions
 
 
@@ -115,7 +116,7 @@ def place(job: AgentJob) -> None:
     """Apply the job's placement to this process (call before torch is first imported)."""
     if job.gpu is not None:
         os.environ["CUDA_VISIBLE_DEVICES"] = str(job.gpu)
-    os.environ["OMP_NUM_THREADS"] = str(job.threads)
+    threads.limit(job.threads)
 
 
 def run_agent_job(job: AgentJob) -> AgentOutcome:

@@ -22,7 +22,7 @@ from typing import Optional, Sequence
 import numpy as np
 import torch
 
-from gtsam_mamd import kernels
+from gtsam_mamd import kernels, threads
 from gtsam_mamd.config import MatchingConfig, ServerConfig
 from gtsam_mamd.frontend.keyframes import Keyframe
 from gtsam_mamd.graph.edges import Edge, match_pairs
@@ -121,7 +121,8 @@ class EdgePool:
             chunks = self._ray.get([task.remote(self._prior_ref, *share, self.threads, kernels.get_backend())
                                     for share in shares])
         elif self._pool is not None:
-            chunks = list(self._pool.map(_match_in_worker, *zip(*shares)))
+            with threads.children(self.threads):  # workers start on the first submit
+                chunks = list(self._pool.map(_match_in_worker, *zip(*shares)))
         else:
             raise RuntimeError("EdgePool.map outside its 'with' block")
         return [e for chunk in chunks for e in chunk]

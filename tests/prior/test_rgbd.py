@@ -14,6 +14,7 @@ from gtsam_mamd.data.preprocess import network_frames
 from gtsam_mamd.data.registry import open_sequence, resolve_sequence
 from gtsam_mamd.frontend.matching import match
 from gtsam_mamd.prior.rgbd import FAR_DEPTH, DepthNoise, RGBDPrior
+from gtsam_mamd.prior.rgbd.odometry import snapped
 from tests.conftest import SYNTH_OVERRIDES
 
 
@@ -155,10 +156,7 @@ def test_consistency_prefers_the_true_pose_and_a_bad_guess_is_recovered(frames, 
 
 
 def test_cached_measurements_give_the_same_bits_in_fresh_tensors(frames):
-    """A prior that has measured many frames predicts a pair as a fresh one does. Open3D's
-    odometry itself differs from call to call in the last bits (about 1e-16, measured with one
-    OpenMP thread too), so the pose and what it places are compared to 1e-12; everything else,
-    and the consistency score at a fixed pose, bit for bit."""
+    """A prior that has measured many frames predicts a pair as a fresh one does, bit for bit."""
     fi, fj = frames[5], frames[1]
     G = sim3.relative(fi.T_wc_gt, fj.T_wc_gt)
     warm = RGBDPrior("cpu")
@@ -171,8 +169,30 @@ def test_cached_measurements_give_the_same_bits_in_fresh_tensors(frames):
     cold = RGBDPrior("cpu")
     assert warm.consistency(fi, fj, G) == cold.consistency(fi, fj, G)
     again, fresh = warm.pair(fi, fj, G), cold.pair(fi, fj, G)
-    np.testing.assert_allclose(again.T_ij, fresh.T_ij, rtol=0, atol=1e-12)
-    for name in ("X_ii", "C_ii", "D_ii", "Q_ii", "C_ji", "Q_ji"):
+    np.testing.assert_array_equal(again.T_ij, fresh.T_ij)
+    for name in ("X_ii", "C_ii", "D_ii", "Q_ii", "X_ji", "C_ji", "Q_ji", "D_ji"):
         assert torch.equal(getattr(again, name), getattr(fresh, name)), name
-    for name in ("X_ji", "D_ji"):
-        torch.testing.assert_close(getattr(again, name), getattr(fresh, name), rtol=0, atol=1e-5)
+
+
+def test_dense_refinement_gives_the_same_bits_on_every_call(frames, prior):
+    """Open3D's odometry differs from call to call in its last bits (about 1e-15, on one thread too);
+    the refined pose is snapped, so every call, and every run, gets the same pose."""
+    fi, fj = frames[3], frames[0]
+    guess = sim3.make(sim3.exp(np.array([0.01, -0.02, 0.0, 0.01, 0.0, 0.0, 0.0]))[:3, :3], [0.01, 0.0, 0.0]) \
+        @ sim3.relative(fi.T_wc_gt, fj.T_wc_gt)
+    poses = [prior.refine(fi, fj, guess) for _ in range(6)]
+    assert all(np.array_equal(T, poses[0]) for T in poses)
+    rot, trans = _pose_error(poses[0], sim3.relative(fi.T_wc_gt, fj.T_wc_gt))
+    assert rot < 0.3 and trans < 0.005, (rot, trans)
+
+
+def test_snapped_pose_is_rigid_and_absorbs_last_bit_noise():
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        T = sim3.make(sim3.exp(np.r_[rng.normal(size=3), 0, 0, 0, 0])[:3, :3], rng.normal(size=3))
+        S = snapped(T)
+        R = S[:3, :3]
+        np.testing.assert_allclose(R @ R.T, np.eye(3), rtol=0, atol=1e-14)
+        assert np.abs(S - T).max() < 1e-7
+        noisy = T + rng.normal(size=(4, 4)) * 1e-15 * np.r_[1, 1, 1, 0][:, None]
+        np.testing.assert_array_equal(snapped(noisy), S)

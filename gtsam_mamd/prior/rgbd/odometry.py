@@ -14,6 +14,20 @@ from gtsam_mamd.data.camera import Camera
 from gtsam_mamd.prior.rgbd.measured import Measured
 
 
+#: Open3D's odometry sums its normal equations in an order that varies from call to call, even on one
+#: thread (two runs' poses differ by about 1e-15). The refined pose is snapped to this grid (its
+#: quaternion, and its translation in metres), so that a pair's refinement, and every decision the
+#: pipeline takes after it, is the same in every run.
+SNAP = 2.0 ** -26
+
+
+def snapped(T: np.ndarray) -> np.ndarray:
+    """The rigid (4, 4) pose ``T`` with its unit quaternion and translation rounded to :data:`SNAP`."""
+    t, q = sim3.to_tum(T)
+    q = np.round(q / SNAP) * SNAP
+    return sim3.from_tum(np.round(t / SNAP) * SNAP, q / np.linalg.norm(q))
+
+
 def odometry_option(noise: DepthNoise, dense: DenseAlignParams) -> o3d.pipelines.odometry.OdometryOption:
     """Open3D's odometry settings: ``dense.iterations`` per pyramid level, the depth range of ``noise``."""
     return o3d.pipelines.odometry.OdometryOption(
@@ -27,7 +41,7 @@ def dense_refine(m_i: Measured, m_j: Measured, camera: Camera, T_ij: np.ndarray,
     ``camera`` (their measurements ``m_i``, ``m_j``).
 
     Open3D's multi-scale odometry (photometric + depth terms, Gauss-Newton on SE(3)); the guess's
-    scale, if any, is dropped. Returns the refined (4, 4) SE(3), or None when fewer than
+    scale, if any, is dropped. Returns the refined (4, 4) SE(3) (:func:`snapped`), or None when fewer than
     ``dense.min_overlap`` of j's valid pixels correspond.
     """
     intrinsic = o3d.camera.PinholeCameraIntrinsic(camera.width, camera.height, camera.fx, camera.fy, camera.cx,
@@ -41,7 +55,7 @@ def dense_refine(m_i: Measured, m_j: Measured, camera: Camera, T_ij: np.ndarray,
     # the information matrix's translation block counts the correspondences at the final pose
     if not ok or n_valid == 0 or float(np.asarray(info)[5, 5]) < dense.min_overlap * n_valid:
         return None
-    return np.asarray(T, dtype=np.float64)
+    return snapped(np.asarray(T, dtype=np.float64))
 
 
 def consistency(m_i: Measured, m_j: Measured, camera_i: Camera, T_ij: np.ndarray, noise: DepthNoise,

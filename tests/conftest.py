@@ -90,6 +90,24 @@ def synth_submaps(synth_root, tmp_path_factory) -> dict[str, Path]:
     return {name: out / name for name in names}
 
 
+@pytest.fixture(scope="session")
+def synth_map_a(synth_submaps, tmp_path_factory) -> tuple[Path, Path]:
+    """Map A, synthetic agents 1 and 2 fused with the simulated prior, made once per test run: the map's
+    folder, and a folder holding every pair its fusion decoded (a ``PersistentPairCache``'s)."""
+    from gtsam_mamd.config import load_config
+    from gtsam_mamd.prior import make_prior
+    from gtsam_mamd.server import fuse
+    from gtsam_mamd.server.pair_store import PersistentPairCache
+
+    def make(staging: Path) -> None:
+        fuse([synth_submaps[a] for a in ("synth_agent1", "synth_agent2")], staging / "map",
+             make_prior("simulated", device="cpu"), load_config(overrides=SYNTH_OVERRIDES),
+             cache=PersistentPairCache(staging / "pairs"))
+
+    root = _made_once(_run_dir(tmp_path_factory) / "map_a", make)
+    return root / "map", root / "pairs"
+
+
 #: Test files whose results go through the tracker's solve and whole agent and server runs on the
 #: synthetic scene (the set that once failed on AVX2-only CPUs): ``.ci/run`` runs them a second
 #: time under another CPU kernel capability (``ATEN_CPU_CAPABILITY=default``), so that no result

@@ -42,10 +42,8 @@ def _gt(synth_root, name: str) -> Trajectory:
 
 
 @pytest.fixture(scope="module")
-def map_a(synth_submaps, cfg, prior, tmp_path_factory):
-    out = tmp_path_factory.mktemp("map_a")
-    fuse([synth_submaps[a] for a in OLD], out, prior, cfg)
-    return out
+def map_a(synth_map_a):
+    return synth_map_a[0]
 
 
 @pytest.fixture(scope="module")

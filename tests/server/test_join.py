@@ -29,6 +29,7 @@ from gtsam_mamd.server.format import MAP_STATE, REPORT, MapState, open_run
 from gtsam_mamd.server.fuse import read_published
 from gtsam_mamd.server.join import Join
 from gtsam_mamd.server.map_state import open_map
+from gtsam_mamd.server.pair_store import PersistentPairCache
 from gtsam_mamd.submap.format import sha256
 from tests.server.test_fuse import cfg, prior  # noqa: F401 (the module's fixtures)
 
@@ -77,11 +78,10 @@ def pass2(synth_root, cfg, prior, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def map_a(synth_submaps, cfg, prior, tmp_path_factory):
-    out = tmp_path_factory.mktemp("map_a")
-    cache = PairCache()
-    fuse([synth_submaps[a] for a in OLD], out, prior, cfg, cache=cache)
-    return out, cache
+def map_a(synth_map_a):
+    """Map A's folder, and a cache of every pair its fusion decoded (not backed by a folder)."""
+    out, pairs = synth_map_a
+    return out, PersistentPairCache(pairs).copy()
 
 
 class Decodes:

@@ -13,7 +13,7 @@ from gtsam_mamd.config import PriorName
 def register(sub: argparse._SubParsersAction) -> None:
     p = add_command(sub, "demo", cmd_demo)
     p.add_argument("--out", default="out/demo", help="run folder (default: %(default)s)")
-    p.add_argument("--quick", action="store_true", help="a smaller scene (about 2 minutes on 2 cores)")
+    p.add_argument("--quick", action="store_true", help="a smaller scene (about 1 minute on 2 cores)")
     p.add_argument("--prior", choices=get_args(PriorName), default=None,
                    help="pointmap prior (default: mast3r with a checkpoint, else rgbd)")
     p.add_argument("--checkpoint", default=None, metavar="PATH", help="MASt3R checkpoint (default: $MAST3R_CHECKPOINT)")

@@ -55,6 +55,15 @@ def test_threads_option_is_read_before_the_commands_load(clean_env):
     assert os.environ["NUMBA_NUM_THREADS"] == "2" and os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
 
 
+def test_the_cli_loads_no_compute_library_before_it_sizes_the_pools():
+    """``--threads`` works only if importing the CLI loads none of the libraries whose pools it sizes."""
+    code = ("import sys, gtsam_mamd.cli; "
+            "print(sorted(m for m in ('torch', 'numpy', 'numba', 'open3d', 'cv2') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env=dict(os.environ, PYTHONPATH=str(REPO))).stdout.strip()
+    assert out == "[]"
+
+
 def test_threads_option_rejects_what_is_not_a_count(capsys):
     with pytest.raises(SystemExit):
         main(["agent", "--seq", "x", "--out", "y", "--threads", "0"])

@@ -14,9 +14,10 @@ Each row gives the SE(3) ATE (the depth is metric) on all frames and on the keyf
 own alignment (docs/fidelity.md); the fused rows also the joint ATE of both agents under one alignment.
 Then each inter-agent edge the server decoded: its pose error against the ground truth and its status.
 ``--sweep`` adds the keyframe rule's threshold (``tracking.match_frac_thresh``) against keyframe
-count, frame / keyframe ATE per agent and the fused joint ATE.
+count, frames/s, frame / keyframe ATE per agent alone and fused, the fused joint ATE and the
+fusion's time; ``--sweep-only`` runs only the default stage, its fusion and the sweep.
 
-    python bench/real.py [--quick] [--sweep]
+    python bench/real.py [--quick] [--sweep [--sweep-only]]
 
 ``--localize`` measures an agent that starts inside a map (``agent --map``) instead, on two splits
 of the clip: ``halves`` (the first half, frames 0-79, makes the map; the second half, 80-159,
@@ -56,7 +57,7 @@ AGENTS = ("holo_agent1", "holo_agent2")
 STAGES = {"guess": ("tracking.max_iters=0", "local_opt.max_iters=0"), "tracking": ("local_opt.max_iters=0",),
           "graph": ()}
 #: ``--sweep``'s keyframe thresholds (the default 0.333 first).
-SWEEP = (0.333, 0.5, 0.7, 0.85)
+SWEEP = (0.333, 0.4, 0.5, 0.7)
 
 
 def _ate(gt, path: Path) -> float:
@@ -256,6 +257,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="img_size 160 instead of 256")
     ap.add_argument("--sweep", action="store_true", help="also sweep tracking.match_frac_thresh")
+    ap.add_argument("--sweep-only", action="store_true",
+                    help="with --sweep: only the default stage and the sweep (no guess, tracking or oracle runs)")
     ap.add_argument("--localize", action="store_true",
                     help="the second half of the clip started in a map of the first half (agent --map, --localize-only)")
     args = ap.parse_args()
@@ -274,10 +277,11 @@ def main() -> None:
     sweep = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        stages = {tag: run_stage(base + extra, tmp, tag, gts) for tag, extra in STAGES.items()}
+        stages = {tag: run_stage(base + extra, tmp, tag, gts) for tag, extra in STAGES.items()
+                  if tag == "graph" or not args.sweep_only}
         results = {tag: s["agents"] for tag, s in stages.items()}
         fused = run_fusion(stages["graph"], tmp, "fused", gts, oracle=False)
-        oracle = run_fusion(stages["graph"], tmp, "oracle", gts, oracle=True)
+        oracle = None if args.sweep_only else run_fusion(stages["graph"], tmp, "oracle", gts, oracle=True)
         for thresh in (SWEEP if args.sweep else ()):
             s = stages["graph"] if thresh == SWEEP[0] else \
                 run_stage(base + (f"tracking.match_frac_thresh={thresh}",), tmp, f"kf{thresh}", gts)
@@ -295,7 +299,8 @@ def main() -> None:
             split = ", ".join(f"{k} {v}" for k, v in sorted(r["ms_per_frame"].items(), key=lambda kv: -kv[1]))
             print(f"{tag:>9} {a:>12} {r['keyframes']:>4} {r['lost']:>4} {r['fps']:>5.2f} {cm(r['ate_frames_m'])} "
                   f"{cm(r['ate_keyframes_m'])}  {split}")
-    for tag, f in (("fused", fused), ("oracle", oracle)):
+    fusions = [("fused", fused)] + ([("oracle", oracle)] if oracle is not None else [])
+    for tag, f in fusions:
         for a, r in f["agents"].items():
             print(f"{tag:>9} {a:>12} {'':>4} {'':>4} {'':>5} {cm(r['ate_frames_m'])} {cm(r['ate_keyframes_m'])}")
         print(f"{tag:>9} {'joint':>12} SE(3) {cm(f['joint_se3_m'])}, Sim(3) {cm(f['joint_sim3_m'])}; inter-agent "
@@ -306,11 +311,14 @@ def main() -> None:
         err = "no pose" if e["t_err_cm"] is None else f"{e['t_err_cm']:6.2f} cm {e['r_err_deg']:5.2f} deg"
         print(f"  {e['i']:>26} -> {e['j']:<26} {err}  {e['status']}")
     if sweep:
-        print("keyframe threshold sweep (tracking.match_frac_thresh): KF, frame / keyframe ATE per agent, fused joint")
+        print("keyframe threshold sweep (tracking.match_frac_thresh), per agent: keyframes, frames/s, frame / "
+              "keyframe ATE alone -> frame ATE fused; then the fused joint ATE and the fusion's time")
         for s in sweep:
-            per = "; ".join(f"{a} {r['keyframes']} KF {cm(r['ate_frames_m'])} / {cm(r['ate_keyframes_m'])}"
+            per = "; ".join(f"{a} {r['keyframes']} KF {r['fps']:.2f} fps {cm(r['ate_frames_m'])} / "
+                            f"{cm(r['ate_keyframes_m'])} -> {cm(s['fused']['agents'][a]['ate_frames_m'])}"
                             for a, r in s["agents"].items())
-            print(f"  {s['match_frac_thresh']:5.3f}: {per}; fused {cm(s['fused']['joint_se3_m'])}")
+            print(f"  {s['match_frac_thresh']:5.3f}: {per}; joint {cm(s['fused']['joint_se3_m'])}, "
+                  f"{s['fused']['fuse_s']:.1f} s")
 
     def head(rows: dict) -> dict:
         return {a: {"frames_m": round(r["ate_frames_m"], 4), "keyframes_m": round(r["ate_keyframes_m"], 4),
@@ -321,8 +329,9 @@ def main() -> None:
                       **{tag: {"agents": head(f["agents"]), "joint_se3_m": round(f["joint_se3_m"], 4),
                                "joint_sim3_m": round(f["joint_sim3_m"], 4), "loops_accepted": f["loops_accepted"],
                                "edge_t_err_cm": [e["t_err_cm"] for e in f["edges"] if e["status"] == "accepted"]}
-                         for tag, f in (("fused", fused), ("oracle", oracle))},
+                         for tag, f in fusions},
                       "sweep": [{"match_frac_thresh": s["match_frac_thresh"], "agents": head(s["agents"]),
+                                 "fused": head(s["fused"]["agents"]),
                                  "joint_se3_m": round(s["fused"]["joint_se3_m"], 4)} for s in sweep]}))
 
 

@@ -36,8 +36,11 @@ def _size_thread_pools(argv: Optional[Sequence[str]]) -> None:
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--threads", default=None)
     known, _ = pre.parse_known_args(argv)
-    if known.threads is not None and known.threads.strip().isdigit() and int(known.threads) >= 1:
-        threads.limit(int(known.threads))
+    if known.threads is not None:
+        try:
+            threads.limit(threads.count(known.threads))
+        except ValueError:
+            pass
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

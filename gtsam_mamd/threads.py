@@ -26,6 +26,13 @@ POOL_VARIABLES = ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS"
 WAIT_POLICY = "PASSIVE"
 
 
+def count(text: str) -> int:
+    """A thread count given as text (``--threads``): a whole number >= 1, else ValueError."""
+    if not text.strip().isdigit() or int(text) < 1:
+        raise ValueError(f"must be a whole number >= 1, got {text!r}")
+    return int(text)
+
+
 def pool_environment(threads: int) -> dict[str, str]:
     """The environment variables that give every pool ``threads`` threads (>= 1)."""
     if int(threads) < 1:

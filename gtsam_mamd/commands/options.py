@@ -12,6 +12,7 @@ import argparse
 import inspect
 from typing import Callable, get_args
 
+from gtsam_mamd import threads
 from gtsam_mamd.config import PriorName
 
 
@@ -34,10 +35,11 @@ def add_command(sub: argparse._SubParsersAction, name: str,
 
 
 def _threads(text: str) -> int:
-    """``--threads``: a whole number >= 1."""
-    if not text.strip().isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
-    return int(text)
+    """``--threads``: :func:`gtsam_mamd.threads.count`."""
+    try:
+        return threads.count(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_data_root(p: argparse.ArgumentParser, what: str = "dataset root") -> None:

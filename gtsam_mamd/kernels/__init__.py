@@ -111,9 +111,9 @@ def launch() -> Iterator[int]:
     """Hold the launch lock and set numba's worker count to torch's intra-op threads (capped by
     numba's pool) for a block that runs compiled kernels; yields that count.
 
-    numba's threading layer is its own default choice (OpenMP where available). The lock keeps two
-    Python threads from launching at once, which its ``workqueue`` layer does not support. The
-    pools' sizes themselves are set per process (:mod:`gtsam_mamd.threads`).
+    numba's threading layer is the first of :data:`factors.jit.LAYER_PRIORITY` it can load (OpenMP,
+    else its own ``workqueue``). The lock keeps two Python threads from launching at once, which the
+    ``workqueue`` layer does not support. The pools' sizes are set per process (:mod:`gtsam_mamd.threads`).
     """
     import numba
 
